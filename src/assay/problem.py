@@ -24,7 +24,7 @@ def _leaf_bounds(bound: Any, design: Design, fill: float, name: str) -> list[np.
     if bound is None:
         return [np.full(np.shape(leaf), fill) for leaf in design_leaves]
     bound_leaves, bound_def = jax.tree_util.tree_flatten(bound, is_leaf=lambda x: x is None)
-    if bound_def != jax.tree_util.tree_flatten(design, is_leaf=lambda x: x is None)[1]:
+    if bound_def != jax.tree_util.tree_structure(design, is_leaf=lambda x: x is None):  # type: ignore[operator]
         raise ValueError(
             f"{name} must have the same structure as the design: got {bound_def}, "
             f"expected {design_def} (use None for a leaf without a bound)"

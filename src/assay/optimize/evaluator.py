@@ -1,0 +1,183 @@
+"""Objective evaluations for every back-end: compiled once, checked, logged and replayable.
+
+Every evaluation the optimizer asks for is recorded. A checkpoint is that log; resuming replays it
+(the back-ends are deterministic, so they ask for the same designs in the same order) and carries
+on with fresh evaluations. Replaying costs no simulation and ends at the same bits as a run that
+was never interrupted, for every method, without touching a back-end's internal state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from assay._io import atomic_write_npz
+from assay._types import Exogenous
+
+logger = logging.getLogger(__name__)
+
+
+class NonFiniteObjectiveError(ValueError):
+    """The objective or its gradient was NaN or infinite at some design."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """One objective evaluation, in float64 for the back-ends."""
+
+    design: np.ndarray
+    objective: float
+    mean: float
+    variance: float
+    gradient: np.ndarray
+
+
+class Evaluator:
+    """Evaluates a compiled value-and-gradient function and keeps the log.
+
+    Args:
+        function: `(flat_design, phis) -> (objective, gradient, (mean, variance, costs))`.
+        phis_for_step: the sample set for a given step (fixed, or fresh per step).
+        dtype: the dtype of the flat design the function expects.
+        settings: identifies the run; a checkpoint with other settings is refused.
+        checkpoint: where the log is saved (None: nowhere).
+        diagnose: `(flat_design, phis) -> per-sample gradients`, used only to explain a
+            non-finite gradient.
+    """
+
+    def __init__(
+        self,
+        function: Callable[..., Any],
+        phis_for_step: Callable[[int], Exogenous],
+        example_design: np.ndarray,
+        settings: dict[str, Any],
+        checkpoint: str | Path | None,
+        diagnose: Callable[..., Any],
+    ) -> None:
+        self._phis_for_step = phis_for_step
+        self._dtype = example_design.dtype
+        self._settings = settings
+        self._checkpoint = Path(checkpoint) if checkpoint is not None else None
+        self._diagnose = diagnose
+        self.iteration = 0
+        self.log: list[Evaluation] = []
+        self.replay: list[Evaluation] = []
+        self.started = time.perf_counter()
+        phis = phis_for_step(0)
+        start = time.perf_counter()
+        self._compiled = jax.jit(function).lower(jnp.asarray(example_design), phis).compile()
+        self.compile_time = time.perf_counter() - start
+        if self._checkpoint is not None and self._checkpoint.exists():
+            self.replay = _load_log(self._checkpoint, settings)
+            logger.info("resuming from %s: %d evaluations to replay", checkpoint, len(self.replay))
+
+    def __call__(self, flat: np.ndarray, step: int = 0) -> Evaluation:
+        flat = np.asarray(flat, dtype=np.float64)
+        index = len(self.log)
+        if index < len(self.replay):
+            logged = self.replay[index]
+            if not np.array_equal(logged.design, flat):
+                raise ValueError(
+                    f"the checkpoint {self._checkpoint} does not match this run: evaluation "
+                    f"{index} was at {logged.design.tolist()}, now at {flat.tolist()}; "
+                    "delete the checkpoint to start afresh"
+                )
+            self.log.append(logged)
+            return logged
+        phis = self._phis_for_step(step)
+        design = jnp.asarray(flat.astype(self._dtype))
+        value, grad, (mean, variance, costs) = self._compiled(design, phis)
+        evaluation = Evaluation(
+            design=flat,
+            objective=float(value),
+            mean=float(mean),
+            variance=float(variance),
+            gradient=np.asarray(grad, dtype=np.float64),
+        )
+        if not (np.isfinite(evaluation.objective) and np.all(np.isfinite(evaluation.gradient))):
+            self._raise_nonfinite(flat, design, phis, np.asarray(costs), evaluation)
+        self.log.append(evaluation)
+        return evaluation
+
+    @property
+    def replaying(self) -> bool:
+        """Whether the log still holds evaluations from the checkpoint to replay."""
+        return len(self.log) < len(self.replay)
+
+    def best(self) -> Evaluation:
+        """The evaluation with the lowest objective so far."""
+        return min(self.log, key=lambda evaluation: evaluation.objective)
+
+    def lookup(self, flat: np.ndarray) -> Evaluation | None:
+        """The most recent evaluation at exactly this design, if any."""
+        flat = np.asarray(flat, dtype=np.float64)
+        for evaluation in reversed(self.log):
+            if np.array_equal(evaluation.design, flat):
+                return evaluation
+        return None
+
+    def save(self) -> None:
+        """Write the log to the checkpoint atomically (a no-op without a checkpoint)."""
+        if self._checkpoint is None or not self.log or self.replaying:
+            return
+        atomic_write_npz(
+            self._checkpoint,
+            settings=np.array(json.dumps(self._settings, sort_keys=True)),
+            designs=np.stack([e.design for e in self.log]),
+            gradients=np.stack([e.gradient for e in self.log]),
+            scalars=np.array([[e.objective, e.mean, e.variance] for e in self.log]),
+        )
+
+    def _raise_nonfinite(
+        self,
+        flat: np.ndarray,
+        design: jax.Array,
+        phis: Exogenous,
+        costs: np.ndarray,
+        evaluation: Evaluation,
+    ) -> None:
+        bad_costs = np.flatnonzero(~np.isfinite(costs))
+        if bad_costs.size:
+            what = f"the cost is non-finite for samples {bad_costs[:20].tolist()}"
+        else:
+            per_sample = np.asarray(self._diagnose(design, phis))
+            bad = np.flatnonzero(~np.all(np.isfinite(per_sample), axis=1))
+            what = f"the gradient is non-finite for samples {bad[:20].tolist()}"
+        self.save()
+        raise NonFiniteObjectiveError(
+            f"non-finite objective at iteration {self.iteration} (evaluation {len(self.log)}): "
+            f"{what}; objective {evaluation.objective}, design {flat.tolist()}. "
+            "Check the simulator for divisions by zero or unbounded states at this design, "
+            "or tighten the bounds."
+        )
+
+
+def _load_log(path: Path, settings: dict[str, Any]) -> list[Evaluation]:
+    try:
+        with np.load(path) as data:
+            saved = json.loads(str(data["settings"]))
+            designs, gradients, scalars = data["designs"], data["gradients"], data["scalars"]
+    except (OSError, KeyError, ValueError) as error:
+        raise ValueError(
+            f"cannot read checkpoint {path}: {error}; delete it to start afresh"
+        ) from None
+    expected = json.loads(json.dumps(settings, sort_keys=True))
+    if saved != expected:
+        differ = sorted(k for k in set(saved) | set(expected) if saved.get(k) != expected.get(k))
+        raise ValueError(
+            f"checkpoint {path} belongs to another run (different {', '.join(differ)}); "
+            "use another checkpoint path or delete it"
+        )
+    return [
+        Evaluation(design=d, objective=s[0], mean=s[1], variance=s[2], gradient=g)
+        for d, g, s in zip(designs, gradients, scalars, strict=True)
+    ]

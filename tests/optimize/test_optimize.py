@@ -1,0 +1,233 @@
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+from jax.test_util import check_grads
+
+import assay
+from assay.objective import make_value_and_grad
+
+STANDARD_NORMAL = {"phi": dist.Normal(0.0, 1.0)}
+
+
+def linear_noise_problem(**overrides):
+    """J = (θ - 1)^2 + θ φ with φ ~ N(0, 1): the robust optimum is θ = 1 / (1 + λ)."""
+    arguments = dict(
+        exogenous=STANDARD_NORMAL,
+        simulate=lambda theta, phi: {"theta": theta[0], "phi": phi["phi"]},
+        cost=lambda t: (t["theta"] - 1.0) ** 2 + t["theta"] * t["phi"],
+    )
+    arguments.update(overrides)
+    return assay.DesignProblem(jnp.array([0.0]), **arguments)
+
+
+def rosenbrock_problem():
+    """A robust Rosenbrock valley: enough iterations to interrupt and resume."""
+    return assay.DesignProblem(
+        jnp.array([-1.2, 1.0]),
+        exogenous={"phi": dist.Normal(0.0, 0.1)},
+        simulate=lambda theta, phi: theta * (1.0 + phi["phi"]),
+        cost=lambda x: (1.0 - x[0]) ** 2 + 100.0 * (x[1] - x[0] ** 2) ** 2,
+    )
+
+
+def saa_optimum(phis, weight):
+    # d/dθ [mean((θ-1)^2 + θφ) + λ θ^2 s^2] = 2(θ - 1) + φ̄ + 2λθ s^2 = 0.
+    phi = np.asarray(phis["phi"])
+    return (1.0 - phi.mean() / 2.0) / (1.0 + weight * phi.var(ddof=1))
+
+
+@pytest.mark.parametrize("weight", [0.0, 1.0])
+@pytest.mark.parametrize("gradient", ["ad", "fd"])
+def test_variance_regularized_optimum(key, weight, gradient):
+    problem = linear_noise_problem()
+    result = assay.optimize(
+        problem, key=key, samples=512, variance_weight=weight, gradient=gradient
+    )
+    assert result.status == "converged", result.message
+    exact = saa_optimum(problem.sample_exogenous(key, 512), weight)
+    assert float(result.design[0]) == pytest.approx(exact, abs=1e-6)
+    # Against the population optimum 1 / (1 + λ): the sample mean of 512 standard normals has
+    # standard deviation 0.044, which moves θ by half that; 4 standard deviations is 0.09.
+    assert float(result.design[0]) == pytest.approx(1.0 / (1.0 + weight), abs=0.09)
+    assert result.objective < result.initial_objective
+
+
+def test_tracking_a_random_target_finds_its_mean(key):
+    problem = assay.DesignProblem(
+        jnp.array([0.0]),
+        exogenous={"phi": dist.Normal(2.0, 0.5)},
+        simulate=lambda theta, phi: theta[0] - phi["phi"],
+        cost=lambda error: error**2,
+    )
+    result = assay.optimize(problem, key=key, samples=512, variance_weight=0.1)
+    # The optimum of the sample problem is the sample mean, within 4 * 0.5 / sqrt(512) of 2.
+    assert float(result.design[0]) == pytest.approx(2.0, abs=4 * 0.5 / np.sqrt(512))
+
+
+def test_active_bound(key):
+    problem = linear_noise_problem(upper=jnp.array([0.4]))
+    result = assay.optimize(problem, key=key, samples=256, variance_weight=0.0)
+    assert float(result.design[0]) == pytest.approx(0.4, abs=1e-9)
+
+
+@pytest.mark.parametrize("method", ["SLSQP", "trust-constr"])
+def test_active_constraint(key, method):
+    problem = linear_noise_problem(constraints=lambda theta: jnp.array([0.3 - theta[0]]))
+    result = assay.optimize(
+        problem,
+        key=key,
+        samples=256,
+        variance_weight=1.0,
+        method=method,
+        tolerance=1e-10,
+        max_iterations=1000,
+    )
+    # trust-constr is an interior-point method: it stops strictly inside the feasible set, at a
+    # distance set by its barrier parameter (observed 5e-5 here); SLSQP lands on the constraint.
+    tolerance = 1e-4 if method == "trust-constr" else 1e-8
+    assert float(result.design[0]) <= 0.3 + 1e-8
+    assert float(result.design[0]) == pytest.approx(0.3, abs=tolerance)
+
+
+def test_adam_with_projection_and_resampling(key):
+    problem = linear_noise_problem(lower=jnp.array([-1.0]), upper=jnp.array([0.4]))
+    result = assay.optimize(
+        problem,
+        key=key,
+        samples=64,
+        variance_weight=0.0,
+        method="adam",
+        learning_rate=0.05,
+        max_iterations=200,
+        resample=True,
+    )
+    assert float(result.design[0]) == pytest.approx(0.4, abs=1e-9)
+    assert result.iterations == 200
+
+
+def test_ad_gradient_matches_finite_differences(key):
+    problem = rosenbrock_problem()
+    phis = problem.sample_exogenous(key, 32)
+    flat = jnp.array([0.3, -0.4])
+    _, ad, _ = make_value_and_grad(problem, 0.1, "ad")(flat, phis)
+    _, fd, _ = make_value_and_grad(problem, 0.1, "fd")(flat, phis)
+    np.testing.assert_allclose(fd, ad, rtol=1e-6)
+    check_grads(lambda x: problem.objective(x, phis, 0.1), (flat,), order=2, modes=("rev",))
+
+
+def test_same_key_gives_identical_bits(key):
+    first = assay.optimize(rosenbrock_problem(), key=key, samples=16)
+    second = assay.optimize(rosenbrock_problem(), key=key, samples=16)
+    assert np.array_equal(first.design, second.design)
+    assert first.objective == second.objective
+    assert [r.objective for r in first.history] == [r.objective for r in second.history]
+
+
+def test_resume_from_checkpoint_equals_uninterrupted_run(key, tmp_path):
+    uninterrupted = assay.optimize(rosenbrock_problem(), key=key, samples=16)
+    assert uninterrupted.iterations > 10
+
+    def interrupt(record):
+        if record.iteration == 5:
+            raise KeyboardInterrupt
+
+    checkpoint = tmp_path / "run.npz"
+    stopped = assay.optimize(
+        rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint, callback=interrupt
+    )
+    assert stopped.status == "interrupted"
+    assert checkpoint.exists()
+    assert stopped.objective <= stopped.initial_objective
+
+    resumed = assay.optimize(rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint)
+    assert np.array_equal(resumed.design, uninterrupted.design)
+    assert resumed.objective == uninterrupted.objective
+    assert resumed.iterations == uninterrupted.iterations
+
+
+def test_checkpoint_of_another_run_is_refused(key, tmp_path):
+    checkpoint = tmp_path / "run.npz"
+    assay.optimize(rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint)
+    with pytest.raises(ValueError, match="another run"):
+        assay.optimize(rosenbrock_problem(), key=key, samples=32, checkpoint=checkpoint)
+
+
+def test_objective_and_gradient_compile_once(key):
+    traces = []
+
+    def simulate(theta, phi):
+        traces.append(1)
+        return theta * (1.0 + phi["phi"])
+
+    problem = assay.DesignProblem(
+        jnp.array([-1.2, 1.0]),
+        exogenous={"phi": dist.Normal(0.0, 0.1)},
+        simulate=simulate,
+        cost=lambda x: (1.0 - x[0]) ** 2 + 100.0 * (x[1] - x[0] ** 2) ** 2,
+    )
+    result = assay.optimize(problem, key=key, samples=16)
+    assert result.evaluations > 20
+    # One trace checks the cost's shape; one compiles the objective and its gradient.
+    assert len(traces) == 2
+
+
+def test_callback_can_stop_the_run(key):
+    result = assay.optimize(
+        rosenbrock_problem(), key=key, samples=16, callback=lambda record: record.iteration >= 3
+    )
+    assert result.status == "stopped"
+    assert result.iterations == 3
+    assert [r.iteration for r in result.history] == [1, 2, 3]
+
+
+def test_result_fields(key):
+    result = assay.optimize(rosenbrock_problem(), key=key, samples=16, max_iterations=5)
+    assert result.status == "max_iterations"
+    assert not result.success
+    assert result.iterations == 5
+    assert result.design.shape == (2,)
+    assert result.compile_time > 0 and result.run_time >= result.compile_time
+    record = result.history[-1]
+    assert record.objective == pytest.approx(result.objective)
+    assert record.gradient_norm > 0
+
+
+def test_non_finite_cost_names_iteration_design_and_samples(key):
+    problem = assay.DesignProblem(
+        jnp.array([0.5]),
+        exogenous=STANDARD_NORMAL,
+        simulate=lambda theta, phi: theta[0] + phi["phi"],
+        cost=lambda x: jnp.log(x),
+    )
+    with pytest.raises(assay.NonFiniteObjectiveError, match=r"iteration 0.*samples \[\d"):
+        assay.optimize(problem, key=key, samples=64)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        ({"method": "nelder-mead"}, "unknown method"),
+        ({"gradient": "symbolic"}, "gradient must be"),
+        ({"samples": 1}, "samples >= 2"),
+        ({"samples": 0}, "positive integer"),
+        ({"variance_weight": -0.1}, ">= 0"),
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"resample": True}, "stochastic method"),
+    ],
+)
+def test_bad_arguments(key, arguments, message):
+    with pytest.raises(ValueError, match=message):
+        assay.optimize(linear_noise_problem(), key=key, **arguments)
+
+
+def test_constraints_with_a_bounds_only_method_is_an_error(key):
+    problem = linear_noise_problem(constraints=lambda theta: 1.0 - theta)
+    with pytest.raises(ValueError, match="cannot honour"):
+        assay.optimize(problem, key=key, method="L-BFGS-B")
+
+
+def test_non_scalar_cost_is_an_error(key):
+    problem = linear_noise_problem(cost=lambda t: jnp.stack([t["theta"], t["phi"]]))
+    with pytest.raises(ValueError, match="scalar"):
+        assay.optimize(problem, key=key)
