@@ -1,0 +1,1 @@
+"""`make bench`: every `bench_*.py` module's rows, printed as one table."""

@@ -1,0 +1,91 @@
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from assay import __version__
+from assay.cli import main
+
+
+def run(capsys, *argv):
+    status = main(list(argv))
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def test_version_and_help():
+    completed = subprocess.run(
+        [sys.executable, "-m", "assay.cli", "--version"], capture_output=True, text=True
+    )
+    assert completed.returncode == 0
+    assert completed.stdout.strip() == f"assay {__version__}"
+    completed = subprocess.run(
+        [sys.executable, "-m", "assay.cli", "--help"], capture_output=True, text=True
+    )
+    assert completed.returncode == 0
+    assert "optimize" in completed.stdout
+
+
+def test_cases_lists_the_built_in_cases(capsys):
+    status, out, _ = run(capsys, "cases")
+    assert status == 0
+    assert "agv" in out and "toy" in out
+
+
+def test_optimize_writes_a_run_directory(capsys, tmp_path):
+    status, out, _ = run(capsys, "--quiet", "optimize", "toy", "--out", str(tmp_path))
+    assert status == 0
+    assert "optimized" in out
+    design = json.loads((tmp_path / "design.json").read_text())
+    assert design["case"] == "toy" and len(design["flat"]) == 1
+    history = (tmp_path / "history.csv").read_text().splitlines()
+    assert history[0].startswith("iteration,objective,mean,variance")
+    summary = json.loads((tmp_path / "optimize.json").read_text())
+    assert summary["optimized"]["objective"] < summary["initial"]["objective"]
+    assert len(history) == summary["iterations"] + 1
+
+
+def test_optimize_a_problem_file(capsys, tmp_path):
+    path = tmp_path / "my_problem.py"
+    path.write_text(
+        textwrap.dedent(
+            """
+            import jax.numpy as jnp
+            import numpyro.distributions as dist
+            import assay
+
+            def make():
+                return assay.DesignProblem(
+                    jnp.array([0.0]),
+                    exogenous={"target": dist.Normal(3.0, 0.1)},
+                    simulate=lambda theta, phi: theta[0] - phi["target"],
+                    cost=lambda error: error**2,
+                )
+            """
+        )
+    )
+    status, _, _ = run(
+        capsys, "--quiet", "optimize", f"{path}:make", "--out", str(tmp_path / "run")
+    )
+    assert status == 0
+    design = json.loads((tmp_path / "run" / "design.json").read_text())
+    assert design["flat"][0] == pytest.approx(3.0, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["optimize", "nowhere"], "unknown case"),
+        (["optimize", "missing.py:make"], "does not exist"),
+        (["optimize", "toy", "--samples", "1"], "samples >= 2"),
+        (["optimize", "toy", "--variant", "paper"], "does not take"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(capsys, tmp_path, argv, message):
+    status, _, err = run(capsys, *argv, "--out", str(tmp_path))
+    assert status == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1
+    assert "Traceback" not in err
