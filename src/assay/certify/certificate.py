@@ -1,0 +1,713 @@
+"""Certificates: a GEV fit of block maxima turned into a bound a robotics engineer can read.
+
+`certify` (the paper's Algorithm 1) bounds a metric's worst case; `sensitivity` (Algorithm 2)
+bounds the slope |J(φ1) - J(φ2)| / ||φ1 - φ2|| over the varied exogenous names. Both sample
+`blocks + holdout` blocks with `fold_in(key, b)`: blocks `0 .. blocks-1` are fitted and blocks
+`blocks .. blocks+holdout-1` are held out for the KS soundness tests, so the test data are never
+the fitting data.
+
+Failed simulations (a NaN or inf metric) are refused by default (`nonfinite="error"`). With
+`nonfinite="inf"` they count as `+inf`: the blocks that hold them have an infinite maximum, no GEV
+is fitted (a GEV has no mass at infinity), every bound is `inf` and the statement says that no
+finite bound is certified. Failures are never dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import numpy as np
+from jaxtyping import Float
+
+from assay._types import Design, Key
+from assay.certify.gev import GEVFit, fit_gev
+from assay.certify.sampling import (
+    BlockMaxima,
+    Progress,
+    _typed_key,
+    block_maxima,
+    slope_maxima,
+)
+from assay.certify.soundness import Soundness, ks_soundness
+from assay.problem import DesignProblem
+
+__all__ = ["RULES", "Certificate", "certify", "sensitivity"]
+
+RULES = ("coherent", "paper", "order")
+"""The bound rules of `GEVFit.bound`, all computed; `coherent` is the one stated."""
+
+_FIT_STREAM = 2**32 - 1
+"""`fold_in(key, _FIT_STREAM)` is the Bayesian fit's key when no `fit_key` is given; block
+indices stay below 2**31, so it never equals a block's key."""
+
+_KS_ALPHA = 0.05
+
+
+# --- the certificate ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Certificate:
+    """What `certify` or `sensitivity` found, with everything needed to check it later.
+
+    Attributes:
+        kind: `"worst-case"` (Algorithm 1) or `"sensitivity"` (Algorithm 2).
+        metric: the certified metric (the J of the slopes for sensitivity).
+        vary: the varied exogenous names (sensitivity), else `None`.
+        maxima: the fitted block maxima, block order (blocks `0 .. blocks-1`).
+        holdout_maxima: the held-out block maxima (blocks `blocks .. blocks+holdout-1`).
+        content: fraction of blocks the bound covers.
+        confidence: confidence of the bound (also the KS tests' level).
+        blocks: fitted blocks.
+        holdout: held-out blocks.
+        block_size: samples per block (pairs for sensitivity).
+        simulations: simulations behind the certificate, held-out blocks included.
+        failures: failed samples (non-finite metric or slope), all blocks.
+        failed_blocks: indices of the blocks with failures.
+        fit: the GEV fit of `maxima`, `None` when there were failures.
+        bounds: rule -> bound (`None` where a rule has no answer, e.g. too few blocks for
+            `order`); `inf` for every rule when there were failures.
+        bound: the `coherent` bound, the one the statement states.
+        prob_bounded: P(ξ < 0) under the fit.
+        endpoint_bound: a `confidence` upper bound on the end point (the largest value any run
+            can reach), set only when the tail is credibly bounded (`prob_bounded >= confidence`).
+        soundness: one-sided KS tests of the fit against the held-out maxima.
+        statement: one sentence saying what the bound means.
+        provenance: design hash, key data, sizes, versions, UTC time and timings.
+    """
+
+    kind: Literal["worst-case", "sensitivity"]
+    metric: str
+    vary: tuple[str, ...] | None
+    maxima: Float[np.ndarray, " blocks"]
+    holdout_maxima: Float[np.ndarray, " holdout"]
+    content: float
+    confidence: float
+    blocks: int
+    holdout: int
+    block_size: int
+    simulations: int
+    failures: int
+    failed_blocks: tuple[int, ...]
+    fit: GEVFit | None
+    bounds: Mapping[str, float | None]
+    bound: float | None
+    prob_bounded: float | None
+    endpoint_bound: float | None
+    soundness: Soundness | None
+    statement: str
+    provenance: Mapping[str, Any]
+
+    @property
+    def level(self) -> float:
+        """The level of the bound and of the KS tests (the paper's 97%): `confidence`."""
+        return self.confidence
+
+    @property
+    def credibly_bounded(self) -> bool:
+        """Whether P(ξ < 0) reaches `confidence` (the tail has a finite end point)."""
+        return self.prob_bounded is not None and self.prob_bounded >= self.confidence
+
+    # --- serialization --------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (inf as Python's JSON writes it); inverse of `from_dict`."""
+        return {
+            "format": "assay-certificate-1",
+            "kind": self.kind,
+            "metric": self.metric,
+            "vary": None if self.vary is None else list(self.vary),
+            "maxima": np.asarray(self.maxima, dtype=np.float64).tolist(),
+            "holdout_maxima": np.asarray(self.holdout_maxima, dtype=np.float64).tolist(),
+            "content": self.content,
+            "confidence": self.confidence,
+            "blocks": self.blocks,
+            "holdout": self.holdout,
+            "block_size": self.block_size,
+            "simulations": self.simulations,
+            "failures": self.failures,
+            "failed_blocks": list(self.failed_blocks),
+            "fit": None if self.fit is None else self.fit.to_dict(),
+            "bounds": dict(self.bounds),
+            "bound": self.bound,
+            "prob_bounded": self.prob_bounded,
+            "endpoint_bound": self.endpoint_bound,
+            "soundness": None if self.soundness is None else self.soundness.to_dict(),
+            "statement": self.statement,
+            "provenance": _plain(self.provenance),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Certificate:
+        """A certificate from `to_dict`'s output."""
+        if data.get("format") != "assay-certificate-1":
+            raise ValueError(
+                f"not an assay certificate: format is {data.get('format')!r}, "
+                "expected 'assay-certificate-1'"
+            )
+        return cls(
+            kind=data["kind"],
+            metric=str(data["metric"]),
+            vary=None if data["vary"] is None else tuple(data["vary"]),
+            maxima=np.asarray(data["maxima"], dtype=np.float64),
+            holdout_maxima=np.asarray(data["holdout_maxima"], dtype=np.float64),
+            content=float(data["content"]),
+            confidence=float(data["confidence"]),
+            blocks=int(data["blocks"]),
+            holdout=int(data["holdout"]),
+            block_size=int(data["block_size"]),
+            simulations=int(data["simulations"]),
+            failures=int(data["failures"]),
+            failed_blocks=tuple(int(b) for b in data["failed_blocks"]),
+            fit=None if data["fit"] is None else GEVFit.from_dict(data["fit"]),
+            bounds={rule: _optional_float(value) for rule, value in data["bounds"].items()},
+            bound=_optional_float(data["bound"]),
+            prob_bounded=_optional_float(data["prob_bounded"]),
+            endpoint_bound=_optional_float(data["endpoint_bound"]),
+            soundness=None if data["soundness"] is None else Soundness.from_dict(data["soundness"]),
+            statement=str(data["statement"]),
+            provenance=dict(data["provenance"]),
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the certificate as JSON, atomically (a temporary file, then `os.replace`).
+
+        Example:
+            >>> certificate.save(tmp_path / "certificate.json")  # doctest: +SKIP
+        """
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(self.to_dict(), indent=1)
+        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(handle, "w", encoding="utf-8") as file:
+                file.write(text)
+            os.replace(temporary, path)
+        except BaseException:
+            Path(temporary).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Certificate:
+        """Read a certificate written by `save`."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"no certificate at {str(path)!r}")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{str(path)!r} is not JSON: {error}") from None
+        return cls.from_dict(data)
+
+    def summary_table(self) -> str:
+        """The certificate's numbers as an aligned two-column table, for a terminal."""
+        rows: list[tuple[str, str]] = [
+            ("kind", self.kind),
+            ("metric", self.metric),
+        ]
+        if self.vary is not None:
+            rows.append(("varied names", ", ".join(self.vary)))
+        rows += [
+            ("blocks x block size", f"{self.blocks:,} x {self.block_size:,}"),
+            ("held-out blocks", f"{self.holdout:,}"),
+            ("simulations", f"{self.simulations:,}"),
+            ("failed simulations", f"{self.failures:,}"),
+            ("content / confidence", f"{_percent(self.content)} / {_percent(self.confidence)}"),
+        ]
+        if self.fit is not None:
+            fit = self.fit
+            rows += [
+                (f"GEV fit ({fit.method}) mu", f"{fit.mu:.6g} (se {fit.se_mu:.3g})"),
+                ("sigma", f"{fit.sigma:.6g} (se {fit.se_sigma:.3g})"),
+                ("xi", f"{fit.xi:.6g} (se {fit.se_xi:.3g})"),
+                ("P(xi < 0)", _number(self.prob_bounded)),
+            ]
+        for rule in RULES:
+            marker = " (stated)" if rule == "coherent" else ""
+            rows.append((f"bound, {rule} rule{marker}", _number(self.bounds.get(rule))))
+        rows.append(("end point bound", _number(self.endpoint_bound)))
+        if self.soundness is not None:
+            for row in _soundness_rows(self.soundness):
+                rows.append(
+                    (
+                        f"KS {row.get('name', '')}",
+                        f"D={_number(row.get('statistic'))} p={_number(row.get('p_value'))} "
+                        f"{'REJECTED' if row.get('rejected') else 'not rejected'}",
+                    )
+                )
+        if self.fit is not None:
+            rows += [("fit warning", warning) for warning in self.fit.warnings]
+        width = max(len(name) for name, _ in rows)
+        lines = [f"{name:<{width}}  {value}" for name, value in rows]
+        return "\n".join([*lines, "", self.statement])
+
+
+# --- helpers ------------------------------------------------------------------------------------
+
+
+def _optional_float(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def _plain(value: Any) -> Any:
+    """Numpy and tuples to plain JSON types."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _percent(x: float) -> str:
+    return f"{100 * x:.4g}%"
+
+
+def _number(x: float | None) -> str:
+    if x is None:
+        return "n/a"
+    if math.isinf(x):
+        return "infinite" if x > 0 else "-infinite"
+    return f"{x:.3g}"
+
+
+def _soundness_rows(soundness: Soundness) -> list[dict[str, Any]]:
+    """The KS rows as dicts, from `Soundness.to_dict()`."""
+    rows = soundness.to_dict().get("rows", [])
+    result = []
+    for row in rows:
+        if isinstance(row, Mapping):
+            result.append({str(k).replace("-", "_").replace(" ", "_"): v for k, v in row.items()})
+    return result
+
+
+def _ks_verdicts(soundness: Soundness) -> tuple[bool, bool]:
+    """(falsely optimistic, conservative): the rejections of the upper and lower level tests."""
+    rows = _soundness_rows(soundness)
+    optimistic = bool(getattr(soundness, "optimistic", rows and rows[0].get("rejected")))
+    conservative = bool(
+        getattr(soundness, "conservative", len(rows) > 1 and rows[1].get("rejected"))
+    )
+    return optimistic, conservative
+
+
+def _versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for package in ("assay", "jax", "jaxlib", "numpyro", "scipy", "numpy"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = "unknown"
+    return versions
+
+
+def _check_level(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value < 1.0:
+        raise ValueError(f"{name} must be a number in (0, 1), e.g. 0.97, got {value!r}")
+    return float(value)
+
+
+def _check_common(
+    blocks: Any, holdout: Any, method: Any, content: Any, confidence: Any, executor: Any
+) -> tuple[float, float]:
+    if executor is not None:
+        raise ValueError(
+            f"executor={executor!r} is not supported yet: certificates run in-process; "
+            "pass executor=None"
+        )
+    if isinstance(blocks, bool) or int(blocks) != blocks or blocks < 10:
+        raise ValueError(f"blocks must be an integer >= 10 to fit a GEV, got {blocks!r}")
+    if isinstance(holdout, bool) or int(holdout) != holdout or not (holdout == 0 or holdout >= 5):
+        raise ValueError(f"holdout must be 0 (no KS tests) or an integer >= 5, got {holdout!r}")
+    if method not in ("mle", "bayes"):
+        raise ValueError(f"method must be 'mle' or 'bayes', got {method!r}")
+    return _check_level("content", content), _check_level("confidence", confidence)
+
+
+# --- statements ---------------------------------------------------------------------------------
+
+
+def _names(vary: Sequence[str]) -> str:
+    return vary[0] if len(vary) == 1 else "(" + ", ".join(vary) + ")"
+
+
+def _statement(
+    *,
+    kind: str,
+    metric: str,
+    vary: tuple[str, ...] | None,
+    content: float,
+    confidence: float,
+    blocks: int,
+    holdout: int,
+    block_size: int,
+    simulations: int,
+    failures: int,
+    failed_blocks: Sequence[int],
+    bound: float | None,
+    prob_bounded: float | None,
+    endpoint_bound: float | None,
+    soundness: Soundness | None,
+) -> str:
+    units = "random pairs of runs" if kind == "sensitivity" else "runs"
+    if kind == "sensitivity":
+        assert vary is not None
+        what = f"slope |Δ{metric}| / ||Δφ|| over {_names(vary)}"
+    else:
+        what = metric
+    if failures:
+        shown = ", ".join(str(b) for b in failed_blocks[:5])
+        shown += " ..." if len(failed_blocks) > 5 else ""
+        return (
+            f"No finite bound is certified: {failures:,} of {simulations:,} simulations gave a "
+            f"non-finite {metric} (in blocks {shown}), so the largest {what} must be treated as "
+            "unbounded until those runs are fixed."
+        )
+    head = (
+        f"With {_percent(confidence)} confidence, at least {_percent(content)} of blocks of "
+        f"{block_size:,} {units} have a largest {what}"
+    )
+    if bound is None or math.isnan(bound):
+        return (
+            f"No bound could be computed for the largest {what} in blocks of {block_size:,} "
+            f"{units} from {blocks:,} blocks."
+        )
+    if math.isinf(bound):
+        claim = f"{head} that no finite level bounds (the fitted tail is too heavy)"
+    else:
+        claim = f"{head} at or below {_number(bound)}"
+    assert prob_bounded is not None
+    bounded = prob_bounded >= confidence
+    if bounded and endpoint_bound is not None and math.isfinite(endpoint_bound):
+        if kind == "sensitivity":
+            claim += (
+                f", and ξ<0 is evidence that {metric}∘S is Lipschitz in {_names(vary or ())} "
+                f"with constant at most {_number(endpoint_bound)}"
+            )
+        else:
+            claim += f", and no run exceeds {_number(endpoint_bound)}"
+    tail = (
+        f"the tail is credibly bounded, P(ξ<0)={prob_bounded:.2f}"
+        if bounded
+        else f"the tail is not credibly bounded, P(ξ<0)={prob_bounded:.2f}"
+    )
+    if not bounded and kind == "sensitivity":
+        tail += f", so {metric}∘S may not be Lipschitz in {_names(vary or ())}"
+    tail += f"; {simulations:,} simulations"
+    if soundness is not None:
+        optimistic, conservative = _ks_verdicts(soundness)
+        if optimistic:
+            tail += (
+                f"; WARNING: a KS test on {holdout:,} held-out blocks finds the fit falsely "
+                "optimistic, so the bound may be too low"
+            )
+        elif conservative:
+            tail += f"; held-out KS tests on {holdout:,} blocks find the fit conservative"
+        else:
+            tail += f"; the fit passes KS tests on {holdout:,} held-out blocks"
+    return f"{claim} ({tail})."
+
+
+# --- the shared pipeline ------------------------------------------------------------------------
+
+
+def _certificate(
+    sample: BlockMaxima,
+    *,
+    key: jax.Array,
+    blocks: int,
+    holdout: int,
+    method: str,
+    content: float,
+    confidence: float,
+    fit_key: Key | None,
+    fit_options: Mapping[str, Any] | None,
+    began: float,
+) -> Certificate:
+    fit_maxima = sample.maxima[:blocks].copy()
+    holdout_maxima = sample.maxima[blocks:].copy()
+    timings = {"sampling_s": float(sample.timings.get("sampling", 0.0))}
+    fit: GEVFit | None = None
+    soundness: Soundness | None = None
+    prob_bounded: float | None = None
+    endpoint_bound: float | None = None
+    if sample.total_failures:
+        bounds: dict[str, float | None] = dict.fromkeys(RULES, math.inf)
+        bound: float | None = math.inf
+    else:
+        tick = time.perf_counter()
+        if method == "bayes" and fit_key is None:
+            fit_key = jax.random.fold_in(key, _FIT_STREAM)
+        try:
+            fit = fit_gev(fit_maxima, method, key=fit_key, **dict(fit_options or {}))  # type: ignore[arg-type]
+        except ValueError as error:
+            raise ValueError(
+                f"cannot fit a GEV to the {blocks} block maxima of {sample.metric!r} "
+                f"({sample.kind}): {error}"
+            ) from None
+        bounds = {rule: fit.bound(content, confidence, rule) for rule in RULES}  # type: ignore[arg-type]
+        bound = bounds["coherent"]
+        prob_bounded = float(fit.prob_bounded())
+        if prob_bounded >= confidence:
+            endpoint_bound = float(fit.endpoint_bound(confidence))
+        timings["fit_s"] = time.perf_counter() - tick
+        if holdout:
+            tick = time.perf_counter()
+            soundness = ks_soundness(fit, holdout_maxima, level=confidence, alpha=_KS_ALPHA)
+            timings["soundness_s"] = time.perf_counter() - tick
+    timings["total_s"] = time.perf_counter() - began
+    statement = _statement(
+        kind=sample.kind,
+        metric=sample.metric,
+        vary=sample.vary,
+        content=content,
+        confidence=confidence,
+        blocks=blocks,
+        holdout=holdout,
+        block_size=sample.block_size,
+        simulations=sample.simulations,
+        failures=sample.total_failures,
+        failed_blocks=sample.failed_blocks,
+        bound=bound,
+        prob_bounded=prob_bounded,
+        endpoint_bound=endpoint_bound,
+        soundness=soundness,
+    )
+    provenance = {
+        "design_hash": sample.design_hash,
+        "key_data": list(sample.key_data),
+        "key_impl": str(jax.random.key_impl(key)),
+        "fit_key_data": None
+        if fit_key is None
+        else np.asarray(jax.random.key_data(fit_key)).ravel().tolist(),
+        "sizes": {
+            "blocks": blocks,
+            "holdout": holdout,
+            "block_size": sample.block_size,
+            "simulations": sample.simulations,
+            "fit_blocks": [0, blocks - 1],
+            "holdout_blocks": [blocks, blocks + holdout - 1] if holdout else None,
+        },
+        "method": method,
+        "fit_options": _plain(dict(fit_options or {})),
+        "devices": sample.devices,
+        "chunk_blocks": sample.chunk_blocks,
+        "resumed_blocks": sample.resumed_blocks,
+        "versions": _versions(),
+        "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "timings": timings,
+    }
+    return Certificate(
+        kind=sample.kind,
+        metric=sample.metric,
+        vary=sample.vary,
+        maxima=fit_maxima,
+        holdout_maxima=holdout_maxima,
+        content=content,
+        confidence=confidence,
+        blocks=blocks,
+        holdout=holdout,
+        block_size=sample.block_size,
+        simulations=sample.simulations,
+        failures=sample.total_failures,
+        failed_blocks=tuple(sample.failed_blocks),
+        fit=fit,
+        bounds=bounds,
+        bound=bound,
+        prob_bounded=prob_bounded,
+        endpoint_bound=endpoint_bound,
+        soundness=soundness,
+        statement=statement,
+        provenance=provenance,
+    )
+
+
+# --- entry points -------------------------------------------------------------------------------
+
+
+def certify(
+    problem: DesignProblem,
+    design: Design,
+    *,
+    key: Key,
+    metric: str = "cost",
+    blocks: int = 1000,
+    block_size: int = 1000,
+    holdout: int = 200,
+    method: Literal["mle", "bayes"] = "mle",
+    content: float = 0.97,
+    confidence: float = 0.97,
+    nonfinite: Literal["error", "inf"] = "error",
+    store: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+    fit_key: Key | None = None,
+    fit_options: Mapping[str, Any] | None = None,
+    chunk_blocks: int | None = None,
+    executor: Any = None,
+) -> Certificate:
+    """Certify the worst case of a metric of a design (the paper's Algorithm 1).
+
+    Samples `blocks + holdout` block maxima (`block_maxima`, block `b` from `fold_in(key, b)`),
+    fits a GEV to the first `blocks`, bounds them by every rule in `RULES` (the `coherent` one
+    is stated), estimates P(ξ<0), bounds the end point when the tail is credibly bounded
+    (P(ξ<0) >= `confidence`), and tests the fit on the `holdout` later blocks (one-sided KS).
+
+    Args:
+        problem: the design problem.
+        design: the design to certify.
+        key: a JAX key; block `b` uses `fold_in(key, b)`.
+        metric: `"cost"` or a name in `problem.metrics`.
+        blocks: fitted blocks (at least 10).
+        block_size: simulations per block.
+        holdout: further blocks for the KS soundness tests (0 skips them).
+        method: the GEV fit, `"mle"` or `"bayes"` (NumPyro NUTS).
+        content: the fraction of blocks whose maximum the bound covers.
+        confidence: the confidence of the bound, and the KS tests' level.
+        nonfinite: `"error"` refuses failed simulations with a `ValueError`; `"inf"` counts them
+            as `+inf` and the certificate then states that no finite bound holds.
+        store: where block maxima are saved and resumed from (see `block_maxima`).
+        progress: `progress(done_simulations, total_simulations)` after each chunk.
+        fit_key: key of the Bayesian fit; default `fold_in(key, 2**32 - 1)`.
+        fit_options: further `fit_gev` arguments (`chains`, `warmup`, `draws`).
+        chunk_blocks: blocks per jitted call (`None` chooses; the numbers do not depend on it).
+        executor: `None` runs in this process (the only choice for now).
+
+    Returns:
+        The `Certificate`.
+
+    Example:
+        >>> import jax, jax.numpy as jnp, numpyro.distributions as dist
+        >>> problem = DesignProblem(
+        ...     jnp.array([1.0]),
+        ...     exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        ...     simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        ...     cost=lambda trace: trace,
+        ... )
+        >>> certificate = certify(
+        ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), blocks=100, block_size=100,
+        ...     holdout=50,
+        ... )
+        >>> certificate.statement.startswith("With 97% confidence")
+        True
+    """
+    began = time.perf_counter()
+    content, confidence = _check_common(blocks, holdout, method, content, confidence, executor)
+    key = _typed_key(key)
+    sample = block_maxima(
+        problem,
+        design,
+        key=key,
+        metric=metric,
+        blocks=int(blocks) + int(holdout),
+        block_size=block_size,
+        chunk_blocks=chunk_blocks,
+        nonfinite=nonfinite,
+        store=store,
+        progress=progress,
+    )
+    return _certificate(
+        sample,
+        key=key,
+        blocks=int(blocks),
+        holdout=int(holdout),
+        method=method,
+        content=content,
+        confidence=confidence,
+        fit_key=fit_key,
+        fit_options=fit_options,
+        began=began,
+    )
+
+
+def sensitivity(
+    problem: DesignProblem,
+    design: Design,
+    *,
+    key: Key,
+    metric: str = "cost",
+    vary: Sequence[str] | None = None,
+    nominal: Mapping[str, Any] | None = None,
+    blocks: int = 1000,
+    block_size: int = 1000,
+    holdout: int = 200,
+    method: Literal["mle", "bayes"] = "mle",
+    content: float = 0.97,
+    confidence: float = 0.97,
+    nonfinite: Literal["error", "inf"] = "error",
+    store: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+    fit_key: Key | None = None,
+    fit_options: Mapping[str, Any] | None = None,
+    chunk_blocks: int | None = None,
+    executor: Any = None,
+) -> Certificate:
+    """Certify the sensitivity of a metric to some exogenous names (the paper's Algorithm 2).
+
+    As `certify`, on the maxima of slopes |J(φ1) - J(φ2)| / ||φ1 - φ2|| (`slope_maxima`): the
+    norm runs over the `vary` names only, the others are frozen at `nominal`. A credibly bounded
+    tail (ξ<0) is evidence that J∘S is Lipschitz in those names with constant at most the end
+    point; otherwise the bound is a high level of the largest slope in a block.
+
+    Args:
+        problem, design, key, metric, blocks, block_size, holdout, method, content,
+            confidence, nonfinite, store, progress, fit_key, fit_options, chunk_blocks,
+            executor: as in `certify` (`block_size` counts pairs, two simulations each).
+        vary: the exogenous names that vary; `None` means every name the problem does not freeze.
+        nominal: values for each name that is neither varied nor frozen in `problem`.
+
+    Returns:
+        The `Certificate`, with `kind="sensitivity"`.
+
+    Example:
+        >>> certificate = sensitivity(
+        ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), vary=["a"],
+        ...     nominal={"b": 0.5}, blocks=20, block_size=10, holdout=0,
+        ... )
+        >>> certificate.kind
+        'sensitivity'
+    """
+    began = time.perf_counter()
+    content, confidence = _check_common(blocks, holdout, method, content, confidence, executor)
+    key = _typed_key(key)
+    sample = slope_maxima(
+        problem,
+        design,
+        key=key,
+        metric=metric,
+        vary=vary,
+        nominal=nominal,
+        blocks=int(blocks) + int(holdout),
+        block_size=block_size,
+        chunk_blocks=chunk_blocks,
+        nonfinite=nonfinite,
+        store=store,
+        progress=progress,
+    )
+    return _certificate(
+        sample,
+        key=key,
+        blocks=int(blocks),
+        holdout=int(holdout),
+        method=method,
+        content=content,
+        confidence=confidence,
+        fit_key=fit_key,
+        fit_options=fit_options,
+        began=began,
+    )

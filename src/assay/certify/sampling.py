@@ -1,0 +1,632 @@
+"""Block maxima of a metric (Algorithm 1) and of slopes (Algorithm 2), chunked, sharded, resumable.
+
+Block `b` (an absolute index) draws its samples from `jax.random.fold_in(key, b)`, so the maxima
+do not depend on how blocks are grouped into chunks, on the number of devices, or on whether a run
+was interrupted and resumed from a store.
+
+A simulation whose metric is NaN or ±inf is a *failed simulation*. Failures are counted per block
+and never dropped: a block containing one has maximum `+inf`. With `nonfinite="error"` (the
+default) sampling finishes and then raises a `ValueError` that says how many failed and where.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import AxisType, NamedSharding, PartitionSpec
+from jaxtyping import Float, Int
+
+from assay._types import Design, Key
+from assay.problem import DesignProblem
+
+__all__ = ["BlockMaxima", "block_maxima", "design_hash", "slope_maxima"]
+
+logger = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], Any]
+"""`progress(done_simulations, total_simulations)`, called after each chunk."""
+
+_TRACE_BUDGET_BYTES = 256 * 2**20
+"""Memory allowed for the traces (and draws) of one chunk of simulations."""
+_MAX_CHUNK_SAMPLES = 2**15
+"""At most this many samples per chunk, whatever the trace size (random-number intermediates)."""
+_OVERHEAD_BYTES_PER_SAMPLE = 256
+"""A rough allowance for intermediates per sample beyond the trace and the draws."""
+_STORE_FILE = "block_maxima.npz"
+_MAX_BLOCK_INDEX = 2**31 - 1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BlockMaxima:
+    """Maxima of consecutive blocks of simulations of one design.
+
+    Attributes:
+        kind: `"worst-case"` (maxima of the metric) or `"sensitivity"` (maxima of slopes).
+        metric: the metric's name.
+        maxima: one maximum per block, in block order; `inf` for a block with a failure.
+        failures: the number of failed samples (non-finite metric or slope) in each block.
+        start: the absolute index of the first block.
+        block_size: samples per block.
+        simulations: simulations behind `maxima` (twice the samples for slopes).
+        vary: the varied exogenous names (sensitivity only), else `None`.
+        design_hash: sha256 of the design's flat float64 bytes.
+        key_data: `jax.random.key_data(key)` as a tuple of ints.
+        chunk_blocks: blocks per jitted call.
+        devices: devices the block axis was sharded over.
+        resumed_blocks: blocks read from the store instead of simulated.
+        timings: seconds: `"sampling"` (this call) and `"first_chunk"` (includes compilation).
+    """
+
+    kind: Literal["worst-case", "sensitivity"]
+    metric: str
+    maxima: Float[np.ndarray, " blocks"]
+    failures: Int[np.ndarray, " blocks"]
+    start: int
+    block_size: int
+    simulations: int
+    vary: tuple[str, ...] | None
+    design_hash: str
+    key_data: tuple[int, ...]
+    chunk_blocks: int
+    devices: int
+    resumed_blocks: int = 0
+    timings: Mapping[str, float] = dataclasses.field(default_factory=dict)
+
+    @property
+    def blocks(self) -> int:
+        """The number of blocks."""
+        return int(self.maxima.shape[0])
+
+    @property
+    def block_indices(self) -> Int[np.ndarray, " blocks"]:
+        """The absolute index of each block (the `fold_in` data of its key)."""
+        return np.arange(self.start, self.start + self.blocks)
+
+    @property
+    def total_failures(self) -> int:
+        """Failed samples over all blocks."""
+        return int(self.failures.sum())
+
+    @property
+    def failed_blocks(self) -> list[int]:
+        """Absolute indices of the blocks with at least one failed sample."""
+        return [int(b) for b in self.block_indices[self.failures > 0]]
+
+
+def design_hash(problem: DesignProblem, design: Design) -> str:
+    """The sha256 hex digest of a design's flat float64 bytes (its identity in provenance).
+
+    Example:
+        >>> len(design_hash(toy_problem, jnp.array([1.0])))
+        64
+    """
+    flat = np.asarray(problem.flatten(design), dtype=np.float64)
+    return hashlib.sha256(np.ascontiguousarray(flat).tobytes()).hexdigest()
+
+
+# --- argument checks ----------------------------------------------------------------------------
+
+
+def _check_count(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or int(value) != value or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _typed_key(key: Any) -> jax.Array:
+    if key is None:
+        raise ValueError("key is required: pass jax.random.key(seed); assay never defaults a key")
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if key.dtype != jnp.uint32 or key.shape != (2,):
+            raise ValueError(
+                f"key must be a single JAX key (jax.random.key(seed)), got dtype {key.dtype} "
+                f"and shape {key.shape}"
+            )
+        key = jax.random.wrap_key_data(key)
+    if key.shape != ():
+        raise ValueError(f"key must be a single key, got a key array of shape {key.shape}")
+    return key
+
+
+def _key_data(key: jax.Array) -> tuple[int, ...]:
+    return tuple(int(x) for x in np.asarray(jax.random.key_data(key)).ravel())
+
+
+def _check_nonfinite(nonfinite: str) -> None:
+    if nonfinite not in ("error", "inf"):
+        raise ValueError(f"nonfinite must be 'error' or 'inf', got {nonfinite!r}")
+
+
+# --- the jitted chunk ---------------------------------------------------------------------------
+
+BlockValues = Callable[[Design, jax.Array], jax.Array]
+"""`values(design, block_key) -> (block_size,)`: the samples of one block."""
+
+
+def _nbytes(tree: Any) -> int:
+    return sum(
+        math.prod(leaf.shape) * np.dtype(leaf.dtype).itemsize
+        for leaf in jax.tree_util.tree_leaves(tree)
+    )
+
+
+def _bytes_per_sample(problem: DesignProblem, design: Design, draws_per_sample: int) -> int:
+    """Trace plus draws of one sample, from shapes only (nothing is simulated)."""
+    phis = jax.eval_shape(lambda k: problem.sample_exogenous(k, 1), jax.random.key(0))
+    phi = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), phis)
+    trace = jax.eval_shape(problem.simulate, design, phi)
+    return draws_per_sample * (_nbytes(trace) + _nbytes(phi)) + _OVERHEAD_BYTES_PER_SAMPLE
+
+
+def _plan(
+    problem: DesignProblem,
+    design: Design,
+    block_size: int,
+    blocks: int,
+    draws_per_sample: int,
+    chunk_blocks: int | None,
+    devices: int,
+) -> tuple[int, int | None]:
+    """Blocks per chunk (a multiple of `devices`) and the in-block chunk size (`None`: one vmap)."""
+    per_sample = _bytes_per_sample(problem, design, draws_per_sample)
+    samples_fitting = max(1, min(_TRACE_BUDGET_BYTES // per_sample, _MAX_CHUNK_SAMPLES))
+    inner = None if block_size * draws_per_sample <= samples_fitting else samples_fitting
+    if chunk_blocks is None:
+        chunk_blocks = max(1, min(blocks, samples_fitting // (block_size * draws_per_sample)))
+    chunk_blocks = -(-chunk_blocks // devices) * devices
+    return chunk_blocks, inner
+
+
+def _chunk_function(
+    values: BlockValues, chunk_blocks: int, devices: int
+) -> Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array]]:
+    """One jitted call computing (maxima, failures) of `chunk_blocks` blocks given their indices."""
+
+    def one_block(design: Design, key: jax.Array, index: jax.Array) -> tuple[jax.Array, jax.Array]:
+        samples = values(design, jax.random.fold_in(key, index))
+        failed = ~jnp.isfinite(samples)
+        maximum = jnp.max(jnp.where(failed, jnp.inf, samples))
+        return maximum, jnp.sum(failed, dtype=jnp.int32)
+
+    def chunk(design: Design, key: jax.Array, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return jax.vmap(one_block, in_axes=(None, None, 0))(design, key, indices)
+
+    if devices == 1:
+        jitted = jax.jit(chunk)
+        return lambda design, key, indices: jitted(design, key, jnp.asarray(indices))
+    mesh = jax.make_mesh((devices,), ("blocks",), axis_types=(AxisType.Auto,))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    sharded = NamedSharding(mesh, PartitionSpec("blocks"))
+    jitted = jax.jit(
+        chunk, in_shardings=(replicated, replicated, sharded), out_shardings=(sharded, sharded)
+    )
+    return lambda design, key, indices: jitted(design, key, jax.device_put(indices, sharded))
+
+
+# --- the store ----------------------------------------------------------------------------------
+
+
+def _store_file(store: str | os.PathLike[str]) -> Path:
+    path = Path(store)
+    if path.suffix == ".npz":
+        return path
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"store must be a .npz file or a directory, got the file {str(path)!r}")
+    return path / _STORE_FILE
+
+
+def _read_store(
+    path: Path, identity: Mapping[str, Any]
+) -> tuple[int, np.ndarray, np.ndarray] | None:
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            stored = json.loads(str(data["identity"]))
+            start = int(data["start"])
+            maxima = np.asarray(data["maxima"], dtype=np.float64)
+            failures = np.asarray(data["failures"], dtype=np.int64)
+    except (OSError, KeyError, ValueError) as error:
+        raise ValueError(
+            f"store {str(path)!r} is not a block-maxima store written by assay ({error}); "
+            "remove it or give another path"
+        ) from None
+    different = sorted(k for k in set(stored) | set(identity) if stored.get(k) != identity.get(k))
+    if different:
+        details = "; ".join(
+            f"{k}: stored {stored.get(k)!r}, requested {identity.get(k)!r}" for k in different
+        )
+        raise ValueError(
+            f"store {str(path)!r} belongs to a different run ({details}); "
+            "give a new store path for this design, key, metric and block size"
+        )
+    return start, maxima, failures
+
+
+def _write_store(
+    path: Path, identity: Mapping[str, Any], start: int, maxima: np.ndarray, failures: np.ndarray
+) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            np.savez(
+                file,
+                identity=np.asarray(json.dumps(identity, sort_keys=True)),
+                start=np.asarray(start),
+                maxima=maxima,
+                failures=failures,
+            )
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+# --- the common driver --------------------------------------------------------------------------
+
+
+def _run(
+    problem: DesignProblem,
+    design: Design,
+    *,
+    kind: Literal["worst-case", "sensitivity"],
+    key: Any,
+    metric: str,
+    values_factory: Callable[[int | None], BlockValues],
+    draws_per_sample: int,
+    vary: tuple[str, ...] | None,
+    identity_extra: Mapping[str, Any],
+    blocks: int,
+    block_size: int,
+    start: int,
+    chunk_blocks: int | None,
+    nonfinite: str,
+    store: str | os.PathLike[str] | None,
+    progress: Progress | None,
+) -> BlockMaxima:
+    blocks = _check_count("blocks", blocks, 1)
+    block_size = _check_count("block_size", block_size, 1)
+    start = _check_count("start", start, 0)
+    if start + blocks - 1 > _MAX_BLOCK_INDEX:
+        raise ValueError(
+            f"block indices run to {start + blocks - 1}, above the largest supported "
+            f"{_MAX_BLOCK_INDEX}"
+        )
+    if chunk_blocks is not None:
+        chunk_blocks = _check_count("chunk_blocks", chunk_blocks, 1)
+    _check_nonfinite(nonfinite)
+    if progress is not None and not callable(progress):
+        raise ValueError(f"progress must be a callable(done, total) or None, got {progress!r}")
+    problem.metric(metric)
+    key = _typed_key(key)
+    digest = design_hash(problem, design)
+    key_data = _key_data(key)
+    devices = len(jax.devices())
+    per_block = block_size * draws_per_sample
+    end = start + blocks
+
+    maxima = np.full(blocks, np.nan)
+    failures = np.zeros(blocks, dtype=np.int64)
+    done = 0
+    identity = {
+        "kind": kind,
+        "metric": metric,
+        "block_size": block_size,
+        "design_hash": digest,
+        "key_data": list(key_data),
+        "key_impl": str(jax.random.key_impl(key)),
+        **identity_extra,
+    }
+    store_path = _store_file(store) if store is not None else None
+    store_start, store_maxima, store_failures = start, maxima[:0], failures[:0]
+    if store_path is not None:
+        stored = _read_store(store_path, identity)
+        if stored is not None:
+            store_start, store_maxima, store_failures = stored
+            store_end = store_start + store_maxima.shape[0]
+            if not store_start <= start <= store_end:
+                raise ValueError(
+                    f"store {str(store_path)!r} holds blocks {store_start}..{store_end - 1}, "
+                    f"which a run starting at block {start} cannot continue; use start="
+                    f"{store_start} or another store"
+                )
+            done = min(store_end, end) - start
+            offset = start - store_start
+            maxima[:done] = store_maxima[offset : offset + done]
+            failures[:done] = store_failures[offset : offset + done]
+            logger.info("resumed %d of %d blocks from %s", done, blocks, store_path)
+    resumed = done
+
+    began = time.perf_counter()
+    first_chunk = 0.0
+    planned, inner = _plan(
+        problem, design, block_size, blocks, draws_per_sample, chunk_blocks, devices
+    )
+    if done < blocks:
+        run_chunk = _chunk_function(values_factory(inner), planned, devices)
+        while done < blocks:
+            tick = time.perf_counter()
+            count = min(planned, blocks - done)
+            indices = np.arange(start + done, start + done + planned, dtype=np.uint32)
+            indices[count:] = start + done  # padding: repeat a real block, discard its result
+            chunk_maxima, chunk_failures = run_chunk(design, key, indices)
+            maxima[done : done + count] = np.asarray(chunk_maxima, dtype=np.float64)[:count]
+            failures[done : done + count] = np.asarray(chunk_failures)[:count]
+            done += count
+            if first_chunk == 0.0:
+                first_chunk = time.perf_counter() - tick
+            if store_path is not None:
+                before = start - store_start
+                _write_store(
+                    store_path,
+                    identity,
+                    store_start,
+                    np.concatenate([store_maxima[:before], maxima[:done]]),
+                    np.concatenate([store_failures[:before], failures[:done]]),
+                )
+            logger.debug("blocks %d..%d done", start, start + done - 1)
+            if progress is not None:
+                progress(done * per_block, blocks * per_block)
+    elapsed = time.perf_counter() - began
+
+    result = BlockMaxima(
+        kind=kind,
+        metric=metric,
+        maxima=maxima,
+        failures=failures,
+        start=start,
+        block_size=block_size,
+        simulations=blocks * per_block,
+        vary=vary,
+        design_hash=digest,
+        key_data=key_data,
+        chunk_blocks=planned,
+        devices=devices,
+        resumed_blocks=resumed,
+        timings={"sampling": elapsed, "first_chunk": first_chunk},
+    )
+    if result.total_failures and nonfinite == "error":
+        failed = result.failed_blocks
+        shown = ", ".join(str(b) for b in failed[:10]) + (" ..." if len(failed) > 10 else "")
+        what = "samples (pairs of simulations)" if kind == "sensitivity" else "simulations"
+        raise ValueError(
+            f"{result.total_failures} of {blocks * block_size} {what} gave a non-finite "
+            f"{metric!r} (NaN or inf) in {len(failed)} blocks: {shown}; fix the simulator, or "
+            "pass nonfinite='inf' to count them as +inf (the bound is then infinite)"
+        )
+    return result
+
+
+# --- Algorithm 1 --------------------------------------------------------------------------------
+
+
+def block_maxima(
+    problem: DesignProblem,
+    design: Design,
+    *,
+    key: Key,
+    metric: str = "cost",
+    blocks: int,
+    block_size: int,
+    start: int = 0,
+    chunk_blocks: int | None = None,
+    nonfinite: Literal["error", "inf"] = "error",
+    store: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+) -> BlockMaxima:
+    """Maxima of `metric` over blocks of independent simulations (the paper's Algorithm 1).
+
+    Block `b` (`start <= b < start + blocks`) simulates `block_size` draws of
+    `problem.sample_exogenous(jax.random.fold_in(key, b), block_size)` and keeps the largest
+    metric. Chunks of `chunk_blocks` blocks run in one jitted call compiled once (the last chunk
+    is padded); with several JAX devices the chunk's block axis is sharded across them. The
+    maxima are identical whatever `chunk_blocks`, the device count, or an interrupted and resumed
+    store.
+
+    Args:
+        problem: the design problem.
+        design: the design to simulate (a pytree like `problem.design`).
+        key: a JAX key; block `b` uses `fold_in(key, b)`.
+        metric: `"cost"` or a name in `problem.metrics`.
+        blocks: the number of blocks.
+        block_size: simulations per block.
+        start: the absolute index of the first block.
+        chunk_blocks: blocks per jitted call; `None` picks one so that a chunk's traces and
+            draws stay near 256 MiB (larger blocks are evaluated in pieces).
+        nonfinite: what a NaN/inf metric (a failed simulation) does: `"error"` raises a
+            `ValueError` after sampling; `"inf"` counts it as `+inf` (the block maximum is inf).
+        store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima are
+            saved atomically after every chunk; a later call with the same store resumes at the
+            first missing block. A store of another design, key, metric or block size is an error.
+        progress: `progress(done_simulations, total_simulations)` called after each chunk.
+
+    Returns:
+        The maxima, failures per block, and sizes, keys and timings.
+
+    Example:
+        >>> import jax, jax.numpy as jnp, numpyro.distributions as dist
+        >>> problem = DesignProblem(
+        ...     jnp.array([1.0]),
+        ...     exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        ...     simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        ...     cost=lambda trace: trace,
+        ... )
+        >>> result = block_maxima(
+        ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), blocks=8, block_size=100
+        ... )
+        >>> result.maxima.shape, result.simulations
+        ((8,), 800)
+    """
+
+    def factory(inner: int | None) -> BlockValues:
+        def values(design: Design, block_key: jax.Array) -> jax.Array:
+            phis = problem.sample_exogenous(block_key, block_size)
+            return problem.evaluate(design, phis, metric, chunk_size=inner)
+
+        return values
+
+    return _run(
+        problem,
+        design,
+        kind="worst-case",
+        key=key,
+        metric=metric,
+        values_factory=factory,
+        draws_per_sample=1,
+        vary=None,
+        identity_extra={"frozen": _frozen_identity(problem.frozen)},
+        blocks=blocks,
+        block_size=block_size,
+        start=start,
+        chunk_blocks=chunk_blocks,
+        nonfinite=nonfinite,
+        store=store,
+        progress=progress,
+    )
+
+
+# --- Algorithm 2 --------------------------------------------------------------------------------
+
+
+def _frozen_identity(values: Mapping[str, Any]) -> dict[str, Any]:
+    return {name: np.asarray(values[name], dtype=np.float64).tolist() for name in sorted(values)}
+
+
+def _resolve_vary(
+    problem: DesignProblem, vary: Sequence[str] | None, nominal: Mapping[str, Any] | None
+) -> tuple[tuple[str, ...], dict[str, Any]]:
+    """The varied names and the values at which the others are frozen."""
+    if isinstance(vary, str):
+        vary = [vary]
+    varying = problem.varying
+    if vary is None:
+        names = tuple(varying)
+    else:
+        names = tuple(sorted(set(vary)))
+        unknown = sorted(set(names) - set(problem.exogenous))
+        if unknown:
+            raise ValueError(
+                f"vary names {unknown} are not exogenous names of this problem; "
+                f"its names are {sorted(problem.exogenous)}"
+            )
+        already = sorted(set(names) & set(problem.frozen))
+        if already:
+            raise ValueError(
+                f"vary names {already} are frozen in this problem and cannot vary; "
+                f"the varying names are {varying}"
+            )
+    if not names:
+        raise ValueError(
+            f"nothing to vary: the problem's varying names are {varying}, vary was {vary!r}"
+        )
+    nominal = dict(nominal or {})
+    unknown = sorted(set(nominal) - set(problem.exogenous))
+    if unknown:
+        raise ValueError(
+            f"nominal names {unknown} are not exogenous names; "
+            f"known are {sorted(problem.exogenous)}"
+        )
+    clash = sorted(set(nominal) & set(names))
+    if clash:
+        raise ValueError(f"nominal gives values for {clash}, which are varied; drop them from one")
+    missing = sorted(set(varying) - set(names) - set(nominal))
+    if missing:
+        raise ValueError(
+            f"nominal values are needed for the names that are not varied: missing {missing}; "
+            f"pass nominal={{{', '.join(f'{n!r}: ...' for n in missing)}}} or add them to vary"
+        )
+    return names, {name: nominal[name] for name in varying if name not in names}
+
+
+def slope_maxima(
+    problem: DesignProblem,
+    design: Design,
+    *,
+    key: Key,
+    metric: str = "cost",
+    vary: Sequence[str] | None = None,
+    nominal: Mapping[str, Any] | None = None,
+    blocks: int,
+    block_size: int,
+    start: int = 0,
+    chunk_blocks: int | None = None,
+    nonfinite: Literal["error", "inf"] = "error",
+    store: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+) -> BlockMaxima:
+    """Maxima of slopes |J(φ1) - J(φ2)| / ||φ1 - φ2|| over blocks (the paper's Algorithm 2).
+
+    Block `b` draws `2 * block_size` exogenous sets from `fold_in(key, b)`; the first half are the
+    φ1 and the second half the φ2 of its `block_size` pairs. The norm is the Euclidean norm over
+    the varied names only (each flattened, then concatenated); the other names are frozen at
+    `nominal`. A pair whose slope is not finite (a failed simulation, or φ1 = φ2) is a failure.
+
+    Args:
+        problem: the design problem.
+        design: the design to simulate.
+        key: a JAX key; block `b` uses `fold_in(key, b)`.
+        metric: the J of the slope, `"cost"` or a name in `problem.metrics`.
+        vary: the exogenous names that vary; `None` means every name the problem does not freeze.
+        nominal: values for each name that is neither varied nor frozen in `problem`.
+        blocks, block_size, start, chunk_blocks, nonfinite, store, progress: as in
+            `block_maxima` (`progress` counts simulations: two per pair).
+
+    Returns:
+        The slope maxima with `kind="sensitivity"` and `vary` set.
+
+    Example:
+        >>> result = slope_maxima(
+        ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), vary=["a"],
+        ...     nominal={"b": 0.5}, blocks=4, block_size=100,
+        ... )
+        >>> bool((result.maxima <= 1.0 + 1e-6).all())
+        True
+    """
+    names, frozen = _resolve_vary(problem, vary, nominal)
+    fixed = problem.freeze(**frozen) if frozen else problem
+
+    def factory(inner: int | None) -> BlockValues:
+        def values(design: Design, block_key: jax.Array) -> jax.Array:
+            phis = fixed.sample_exogenous(block_key, 2 * block_size)
+            metrics = fixed.evaluate(design, phis, metric, chunk_size=inner)
+            flat = jnp.concatenate(
+                [jnp.reshape(phis[name], (2 * block_size, -1)) for name in names], axis=1
+            )
+            distance = jnp.linalg.norm(flat[:block_size] - flat[block_size:], axis=1)
+            return jnp.abs(metrics[:block_size] - metrics[block_size:]) / distance
+
+        return values
+
+    return _run(
+        fixed,
+        design,
+        kind="sensitivity",
+        key=key,
+        metric=metric,
+        values_factory=factory,
+        draws_per_sample=2,
+        vary=names,
+        identity_extra={"vary": list(names), "frozen": _frozen_identity(fixed.frozen)},
+        blocks=blocks,
+        block_size=block_size,
+        start=start,
+        chunk_blocks=chunk_blocks,
+        nonfinite=nonfinite,
+        store=store,
+        progress=progress,
+    )

@@ -1,0 +1,240 @@
+"""Certificates: held-out blocks, bounds, statements, failures, JSON, sensitivity of a linear J."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from assay.certify import certificate as certificate_module
+from assay.certify.certificate import RULES, Certificate, certify, sensitivity
+from assay.certify.gev import fit_gev
+from assay.certify.sampling import block_maxima, design_hash
+from assay.problem import DesignProblem
+
+DESIGN = jnp.array([1.0])
+
+
+def simple_problem():
+    return DesignProblem(
+        DESIGN,
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        cost=lambda trace: trace,
+        # 1 - sqrt(1 - b): end point 1, P(1 - J < t) = t^2, a GEV shape of -1/2
+        metrics={"bounded": lambda trace: 1.0 - jnp.sqrt(1.0 - (trace - jnp.floor(trace)))},
+    )
+
+
+@pytest.fixture(scope="module")
+def certificate():
+    return certify(
+        simple_problem(), DESIGN, key=jax.random.key(3), blocks=80, block_size=50, holdout=40
+    )
+
+
+def test_fit_and_holdout_blocks_are_disjoint(certificate):
+    problem = simple_problem()
+    key = jax.random.key(3)
+    fitted = block_maxima(problem, DESIGN, key=key, blocks=80, block_size=50)
+    held = block_maxima(problem, DESIGN, key=key, blocks=40, block_size=50, start=80)
+    assert certificate.maxima.tobytes() == fitted.maxima.tobytes()
+    assert certificate.holdout_maxima.tobytes() == held.maxima.tobytes()
+    assert certificate.fit is not None
+    assert certificate.fit.n == 80
+    np.testing.assert_array_equal(certificate.fit.data, fitted.maxima)
+    assert certificate.provenance["sizes"]["fit_blocks"] == [0, 79]
+    assert certificate.provenance["sizes"]["holdout_blocks"] == [80, 119]
+    assert certificate.simulations == 120 * 50
+
+
+def test_bounds_and_statement(certificate):
+    fit = certificate.fit
+    assert set(certificate.bounds) == set(RULES)
+    for rule in RULES:
+        assert certificate.bounds[rule] == fit.bound(0.97, 0.97, rule)
+    assert certificate.bound == certificate.bounds["coherent"]
+    # the coherent bound covers 97% of blocks with margin: above the fitted 97% quantile
+    assert certificate.bound > float(fit.quantile(0.97))
+    assert certificate.prob_bounded == fit.prob_bounded()
+    assert certificate.soundness is not None
+    assert certificate.soundness.n_holdout == 40
+    statement = certificate.statement
+    assert statement.startswith("With 97% confidence, at least 97% of blocks of 50 runs")
+    assert f"at or below {certificate.bound:.3g}" in statement
+    assert f"P(ξ<0)={certificate.prob_bounded:.2f}" in statement
+    assert "6,000 simulations" in statement
+    if not certificate.credibly_bounded:
+        assert certificate.endpoint_bound is None
+        assert "not credibly bounded" in statement
+    table = certificate.summary_table()
+    assert f"{certificate.bound:.3g}" in table
+    assert "6,000" in table
+    assert statement in table
+
+
+def test_provenance(certificate):
+    provenance = certificate.provenance
+    assert provenance["design_hash"] == design_hash(simple_problem(), DESIGN)
+    assert provenance["key_data"] == np.asarray(jax.random.key_data(jax.random.key(3))).tolist()
+    assert set(provenance["versions"]) >= {"assay", "jax", "numpyro", "scipy", "python"}
+    assert provenance["utc"].endswith("+00:00")
+    assert provenance["timings"]["total_s"] >= provenance["timings"]["sampling_s"] >= 0
+
+
+def test_json_round_trip(certificate, tmp_path):
+    path = certificate.save(tmp_path / "out" / "certificate.json")
+    loaded = Certificate.load(path)
+    assert loaded.to_dict() == json.loads(path.read_text())
+    assert loaded.to_dict() == json.loads(json.dumps(certificate.to_dict()))
+    assert loaded.maxima.tobytes() == certificate.maxima.tobytes()
+    assert loaded.bound == certificate.bound
+    assert loaded.fit.xi == certificate.fit.xi
+    assert loaded.statement == certificate.statement
+    assert loaded.summary_table() == certificate.summary_table()
+    assert not list((tmp_path / "out").glob("*.tmp"))
+    (tmp_path / "bad.json").write_text('{"format": "other"}')
+    with pytest.raises(ValueError, match="not an assay certificate"):
+        Certificate.load(tmp_path / "bad.json")
+
+
+def test_a_bounded_tail_states_its_end_point():
+    certificate = certify(
+        simple_problem(),
+        DESIGN,
+        key=jax.random.key(5),
+        metric="bounded",
+        blocks=150,
+        block_size=100,
+        holdout=0,
+    )
+    assert certificate.credibly_bounded
+    assert certificate.soundness is None
+    # the true end point is 1; a 97% upper confidence bound on it should not be far below or above
+    assert 0.99 < certificate.endpoint_bound < 1.2
+    assert f"no run exceeds {certificate.endpoint_bound:.3g}" in certificate.statement
+    assert "the tail is credibly bounded" in certificate.statement
+
+
+def linear_problem():
+    weights = (1.0, -2.0, 0.5, 1.5, -1.0)  # |a| = sqrt(8.5)
+    return DesignProblem(
+        DESIGN,
+        exogenous={f"x{i}": dist.Normal(0.0, 1.0) for i in range(5)}
+        | {"noise": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: (
+            theta[0] * sum(w * phi[f"x{i}"] for i, w in enumerate(weights)) + 3.0 * phi["noise"]
+        ),
+        cost=lambda trace: trace,
+    ), math.sqrt(8.5)
+
+
+def test_sensitivity_of_a_linear_function_finds_its_lipschitz_constant():
+    problem, lipschitz = linear_problem()
+    certificate = sensitivity(
+        problem,
+        DESIGN,
+        key=jax.random.key(2),
+        vary=[f"x{i}" for i in range(5)],
+        nominal={"noise": 0.5},
+        blocks=150,
+        block_size=200,
+        holdout=50,
+    )
+    assert certificate.kind == "sensitivity"
+    assert certificate.vary == tuple(f"x{i}" for i in range(5))
+    assert certificate.simulations == 2 * 200 * 200
+    assert np.all(certificate.maxima <= lipschitz * (1 + 1e-12))
+    assert np.all(certificate.holdout_maxima <= lipschitz * (1 + 1e-12))
+    assert certificate.credibly_bounded
+    assert abs(certificate.endpoint_bound - lipschitz) < 0.1 * lipschitz
+    assert certificate.bound <= certificate.endpoint_bound
+    statement = certificate.statement
+    assert "pairs of runs" in statement
+    assert "Lipschitz in (x0, x1, x2, x3, x4)" in statement
+    assert f"constant at most {certificate.endpoint_bound:.3g}" in statement
+
+
+def failing_problem():
+    return DesignProblem(
+        DESIGN,
+        exogenous={"a": dist.Normal(0.0, 1.0)},
+        simulate=lambda theta, phi: jnp.where(phi["a"] > 2.5, jnp.inf, theta[0] * phi["a"]),
+        cost=lambda trace: trace,
+    )
+
+
+def test_failed_simulations_are_refused_or_make_the_bound_infinite(tmp_path):
+    sizes = dict(key=jax.random.key(0), blocks=20, block_size=50, holdout=5)
+    with pytest.raises(ValueError, match="nonfinite='inf'"):
+        certify(failing_problem(), DESIGN, **sizes)
+    certificate = certify(failing_problem(), DESIGN, nonfinite="inf", **sizes)
+    assert certificate.failures > 0
+    assert certificate.fit is None
+    assert certificate.bound == math.inf
+    assert all(value == math.inf for value in certificate.bounds.values())
+    assert certificate.statement.startswith("No finite bound is certified")
+    assert f"{certificate.failures:,} of 1,250 simulations" in certificate.statement
+    loaded = Certificate.load(certificate.save(tmp_path / "failed.json"))
+    assert loaded.bound == math.inf
+    assert loaded.failed_blocks == certificate.failed_blocks
+    assert "infinite" in loaded.summary_table()
+
+
+def test_bad_arguments():
+    problem = simple_problem()
+    good = dict(key=jax.random.key(0), blocks=10, block_size=5, holdout=0)
+    for change, match in [
+        (dict(executor="ray"), "executor='ray' is not supported yet"),
+        (dict(blocks=5), "blocks must be an integer >= 10"),
+        (dict(holdout=-1), "holdout must be"),
+        (dict(holdout=3), "holdout must be 0"),
+        (dict(method="moments"), "method must be 'mle' or 'bayes'"),
+        (dict(content=1.5), "content must be a number in"),
+        (dict(confidence=0.0), "confidence must be a number in"),
+        (dict(metric="speed"), "unknown metric"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            certify(problem, DESIGN, **(good | change))
+    with pytest.raises(ValueError, match="not exogenous names"):
+        sensitivity(problem, DESIGN, vary=["c"], **good)
+
+
+def test_constant_maxima_give_a_clear_error():
+    problem = DesignProblem(
+        DESIGN,
+        exogenous={"a": dist.Normal(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] + 0.0 * phi["a"],
+        cost=lambda trace: trace,
+    )
+    with pytest.raises(ValueError, match="cannot fit a GEV to the 10 block maxima of 'cost'"):
+        certify(problem, DESIGN, key=jax.random.key(0), blocks=10, block_size=5, holdout=0)
+
+
+def test_a_bayesian_fit_gets_a_key_derived_from_the_certificate_key(monkeypatch):
+    seen = {}
+
+    def spy(data, method="mle", *, key=None, **options):
+        seen.update(method=method, key=key, options=options)
+        return fit_gev(data, "mle")  # NUTS itself is tested with gev.py
+
+    monkeypatch.setattr(certificate_module, "fit_gev", spy)
+    result = certify(
+        simple_problem(),
+        DESIGN,
+        key=jax.random.key(4),
+        blocks=20,
+        block_size=20,
+        holdout=0,
+        method="bayes",
+        fit_options={"chains": 2},
+    )
+    expected = jax.random.key_data(jax.random.fold_in(jax.random.key(4), 2**32 - 1))
+    assert seen["method"] == "bayes"
+    assert seen["options"] == {"chains": 2}
+    np.testing.assert_array_equal(jax.random.key_data(seen["key"]), expected)
+    assert result.provenance["fit_key_data"] == np.asarray(expected).tolist()
+    assert result.provenance["method"] == "bayes"

@@ -1,0 +1,346 @@
+"""Block maxima and slope maxima: determinism, chunking, sharding, resume, failures, arguments."""
+
+import hashlib
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from assay.certify.sampling import BlockMaxima, block_maxima, design_hash, slope_maxima
+from assay.problem import DesignProblem
+
+DESIGN = jnp.array([1.0])
+
+
+def simple_problem(**kwargs):
+    return DesignProblem(
+        DESIGN,
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        cost=lambda trace: trace,
+        metrics={"wavy": lambda trace: jnp.sin(3.0 * trace) * jnp.exp(trace)},
+        **kwargs,
+    )
+
+
+@pytest.fixture
+def problem():
+    return simple_problem()
+
+
+def test_block_b_is_the_max_of_its_fold_in_draws(problem, key):
+    result = block_maxima(problem, DESIGN, key=key, blocks=5, block_size=64, start=3)
+    assert isinstance(result, BlockMaxima)
+    assert result.block_indices.tolist() == [3, 4, 5, 6, 7]
+    assert result.simulations == 5 * 64
+    for position, b in enumerate(result.block_indices):
+        phis = problem.sample_exogenous(jax.random.fold_in(key, int(b)), 64)
+        expected = float(jnp.max(phis["a"] + phis["b"]))
+        np.testing.assert_allclose(result.maxima[position], expected, rtol=1e-14)
+    # the same key twice gives the same numbers; another key gives others
+    again = block_maxima(problem, DESIGN, key=key, blocks=5, block_size=64, start=3)
+    np.testing.assert_array_equal(result.maxima, again.maxima)
+    other = block_maxima(problem, DESIGN, key=jax.random.key(1), blocks=5, block_size=64, start=3)
+    assert not np.any(other.maxima == result.maxima)
+
+
+def test_maxima_do_not_depend_on_chunking_to_the_bit(problem, key):
+    runs = [
+        block_maxima(
+            problem, DESIGN, key=key, metric="wavy", blocks=11, block_size=37, chunk_blocks=c
+        )
+        for c in (1, 3, 11, None)
+    ]
+    for run in runs[1:]:
+        assert run.maxima.tobytes() == runs[0].maxima.tobytes()
+    assert runs[1].chunk_blocks == 3
+
+
+def test_starting_later_gives_the_same_blocks(problem, key):
+    whole = block_maxima(problem, DESIGN, key=key, blocks=9, block_size=20, chunk_blocks=2)
+    tail = block_maxima(problem, DESIGN, key=key, blocks=4, block_size=20, start=5)
+    assert tail.maxima.tobytes() == whole.maxima[5:].tobytes()
+
+
+def test_chunks_compile_once(key):
+    traced = []
+
+    def cost(trace):
+        traced.append(1)  # runs only when the jitted chunk is traced
+        return trace
+
+    problem = DesignProblem(
+        DESIGN,
+        exogenous={"a": dist.Normal(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"],
+        cost=cost,
+    )
+    one_chunk = block_maxima(problem, DESIGN, key=key, blocks=3, block_size=8, chunk_blocks=3)
+    assert len(traced) == 1
+    four_chunks = block_maxima(problem, DESIGN, key=key, blocks=10, block_size=8, chunk_blocks=3)
+    assert len(traced) == 2  # four chunks, the last one padded, traced once
+    assert four_chunks.maxima[:3].tobytes() == one_chunk.maxima.tobytes()
+
+
+def test_progress_reports_simulations_after_each_chunk(problem, key):
+    calls = []
+    block_maxima(
+        problem,
+        DESIGN,
+        key=key,
+        blocks=7,
+        block_size=10,
+        chunk_blocks=3,
+        progress=lambda done, total: calls.append((done, total)),
+    )
+    assert calls == [(30, 70), (60, 70), (70, 70)]
+
+
+def test_resume_equals_an_uninterrupted_run(problem, key, tmp_path):
+    uninterrupted = block_maxima(problem, DESIGN, key=key, blocks=10, block_size=16)
+
+    class StopError(Exception):
+        pass
+
+    def stop(done, total):
+        raise StopError
+
+    store = tmp_path / "maxima.npz"
+    with pytest.raises(StopError):
+        block_maxima(
+            problem,
+            DESIGN,
+            key=key,
+            blocks=10,
+            block_size=16,
+            chunk_blocks=4,
+            store=store,
+            progress=stop,
+        )
+    with np.load(store) as saved:
+        assert saved["maxima"].shape == (4,)
+    resumed = block_maxima(
+        problem, DESIGN, key=key, blocks=10, block_size=16, chunk_blocks=3, store=store
+    )
+    assert resumed.resumed_blocks == 4
+    assert resumed.maxima.tobytes() == uninterrupted.maxima.tobytes()
+    # a finished store answers without simulating, also for a sub-range
+    again = block_maxima(problem, DESIGN, key=key, blocks=6, block_size=16, start=2, store=store)
+    assert again.resumed_blocks == 6
+    assert again.maxima.tobytes() == uninterrupted.maxima[2:8].tobytes()
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_store_directory_and_mismatches(problem, key, tmp_path):
+    store = tmp_path / "run"
+    block_maxima(problem, DESIGN, key=key, blocks=3, block_size=8, store=store)
+    assert (store / "block_maxima.npz").exists()
+    mismatches = {
+        "design_hash": dict(design=jnp.array([2.0])),
+        "key_data": dict(key=jax.random.key(7)),
+        "metric": dict(metric="wavy"),
+        "block_size": dict(block_size=9),
+    }
+    for field, change in mismatches.items():
+        arguments = dict(design=DESIGN, key=key, blocks=3, block_size=8, store=store) | change
+        design = arguments.pop("design")
+        with pytest.raises(ValueError, match=field):
+            block_maxima(problem, design, **arguments)
+    with pytest.raises(ValueError, match="cannot continue"):
+        block_maxima(problem, DESIGN, key=key, blocks=2, block_size=8, start=5, store=store)
+
+
+def failing_problem():
+    def simulate(theta, phi):
+        # fails (NaN) whenever a > 2.2: a few simulations in a few blocks
+        return jnp.where(phi["a"] > 2.2, jnp.nan, theta[0] * phi["a"])
+
+    return DesignProblem(
+        DESIGN, exogenous={"a": dist.Normal(0.0, 1.0)}, simulate=simulate, cost=lambda t: t
+    )
+
+
+def test_failed_simulations_are_counted_and_refused(key):
+    problem = failing_problem()
+    result = block_maxima(problem, DESIGN, key=key, blocks=20, block_size=50, nonfinite="inf")
+    expected = [
+        int(jnp.sum(problem.sample_exogenous(jax.random.fold_in(key, b), 50)["a"] > 2.2))
+        for b in range(20)
+    ]
+    assert sum(expected) > 0
+    assert result.failures.tolist() == expected
+    assert np.all(np.isposinf(result.maxima[result.failures > 0]))
+    assert np.all(np.isfinite(result.maxima[result.failures == 0]))
+    failed = result.failed_blocks
+    with pytest.raises(ValueError, match="nonfinite='inf'") as error:
+        block_maxima(problem, DESIGN, key=key, blocks=20, block_size=50)
+    message = str(error.value)
+    assert f"{sum(expected)} of 1000 simulations" in message
+    assert ", ".join(str(b) for b in failed[:10]) in message
+
+
+def test_bad_arguments(problem, key):
+    good = dict(key=key, blocks=2, block_size=3)
+    for change, match in [
+        (dict(blocks=0), "blocks must be an integer >= 1, got 0"),
+        (dict(block_size=2.5), "block_size"),
+        (dict(start=-1), "start"),
+        (dict(chunk_blocks=0), "chunk_blocks"),
+        (dict(nonfinite="drop"), "nonfinite must be 'error' or 'inf'"),
+        (dict(metric="speed"), "unknown metric 'speed'"),
+        (dict(key=None), "key is required"),
+        (dict(key=jax.random.split(key, 2)), "single key"),
+        (dict(progress=3), "progress"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            block_maxima(problem, DESIGN, **(good | change))
+
+
+def test_design_hash_is_sha256_of_flat_float64(problem):
+    expected = hashlib.sha256(np.array([1.0], dtype=np.float64).tobytes()).hexdigest()
+    assert design_hash(problem, DESIGN) == expected
+    assert design_hash(problem, jnp.array([1.5])) != expected
+
+
+# --- slopes -------------------------------------------------------------------------------------
+
+
+def linear_problem():
+    # J = 3 x1 - 4 x2 + 5 noise: Lipschitz constant |a| = 5 in (x1, x2)
+    return DesignProblem(
+        jnp.array([1.0]),
+        exogenous={
+            "x1": dist.Normal(0.0, 1.0),
+            "x2": dist.Normal(0.0, 1.0),
+            "noise": dist.Uniform(0.0, 1.0),
+        },
+        simulate=lambda theta, phi: (
+            theta[0] * (3.0 * phi["x1"] - 4.0 * phi["x2"]) + 5.0 * phi["noise"]
+        ),
+        cost=lambda trace: trace,
+    )
+
+
+def test_slopes_of_a_linear_function_are_bounded_by_its_norm(key):
+    result = slope_maxima(
+        linear_problem(),
+        DESIGN,
+        key=key,
+        vary=["x2", "x1"],
+        nominal={"noise": 0.5},
+        blocks=20,
+        block_size=200,
+    )
+    assert result.kind == "sensitivity"
+    assert result.vary == ("x1", "x2")
+    assert result.simulations == 2 * 20 * 200
+    assert np.all(result.maxima <= 5.0 * (1 + 1e-12))
+    # the best of 200 random directions in 2-D comes close to the gradient direction
+    assert np.all(result.maxima > 4.9)
+
+
+def test_slopes_use_pairs_from_the_block_key(key):
+    problem = simple_problem()
+    result = slope_maxima(
+        problem, DESIGN, key=key, vary=["a", "b"], blocks=3, block_size=30, start=2
+    )
+    for position, b in enumerate(result.block_indices):
+        phis = problem.sample_exogenous(jax.random.fold_in(key, int(b)), 60)
+        values = phis["a"] + phis["b"]
+        delta = jnp.stack([phis["a"][:30] - phis["a"][30:], phis["b"][:30] - phis["b"][30:]])
+        slopes = jnp.abs(values[:30] - values[30:]) / jnp.linalg.norm(delta, axis=0)
+        np.testing.assert_allclose(result.maxima[position], float(jnp.max(slopes)), rtol=1e-12)
+    # vary=None varies every name that is not frozen
+    default = slope_maxima(problem, DESIGN, key=key, blocks=3, block_size=30, start=2)
+    assert default.vary == ("a", "b")
+    np.testing.assert_array_equal(default.maxima, result.maxima)
+    chunked = slope_maxima(
+        problem, DESIGN, key=key, blocks=3, block_size=30, start=2, chunk_blocks=2
+    )
+    assert chunked.maxima.tobytes() == result.maxima.tobytes()
+
+
+def test_slopes_respect_frozen_names(key):
+    problem = simple_problem().freeze(b=0.25)
+    result = slope_maxima(problem, DESIGN, key=key, blocks=4, block_size=50)
+    assert result.vary == ("a",)
+    np.testing.assert_allclose(result.maxima, 1.0, rtol=1e-12)
+
+
+def test_vary_and_nominal_errors(key):
+    problem = simple_problem()
+    sizes = dict(key=key, blocks=2, block_size=4)
+    with pytest.raises(ValueError, match=r"\['speed', 'zeta'\] are not exogenous names"):
+        slope_maxima(problem, DESIGN, vary=["a", "zeta", "speed"], **sizes)
+    with pytest.raises(ValueError, match=r"missing \['b'\]"):
+        slope_maxima(problem, DESIGN, vary=["a"], **sizes)
+    with pytest.raises(ValueError, match=r"nominal names \['c'\]"):
+        slope_maxima(problem, DESIGN, vary=["a"], nominal={"b": 0.5, "c": 1.0}, **sizes)
+    with pytest.raises(ValueError, match=r"\['a'\], which are varied"):
+        slope_maxima(problem, DESIGN, vary=["a"], nominal={"a": 0.0, "b": 0.5}, **sizes)
+    with pytest.raises(ValueError, match="frozen in this problem"):
+        slope_maxima(problem.freeze(b=0.5), DESIGN, vary=["b"], **sizes)
+    with pytest.raises(ValueError, match="nothing to vary"):
+        slope_maxima(problem, DESIGN, vary=[], **sizes)
+
+
+def test_store_of_slopes_knows_vary_and_nominal(key, tmp_path):
+    problem = simple_problem()
+    store = tmp_path / "slopes.npz"
+    sizes = dict(key=key, blocks=2, block_size=4, store=store)
+    slope_maxima(problem, DESIGN, vary=["a"], nominal={"b": 0.5}, **sizes)
+    with pytest.raises(ValueError, match="frozen"):
+        slope_maxima(problem, DESIGN, vary=["a"], nominal={"b": 0.7}, **sizes)
+    with pytest.raises(ValueError, match="vary"):
+        slope_maxima(problem, DESIGN, vary=["a", "b"], **sizes)
+
+
+# --- two host devices ---------------------------------------------------------------------------
+
+_TWO_DEVICES = textwrap.dedent(
+    """
+    import jax, jax.numpy as jnp, numpyro.distributions as dist
+    jax.config.update("jax_enable_x64", True)
+    from assay.certify.sampling import block_maxima, slope_maxima
+    from assay.problem import DesignProblem
+    problem = DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        cost=lambda trace: trace,
+        metrics={"wavy": lambda trace: jnp.sin(3.0 * trace) * jnp.exp(trace)},
+    )
+    worst = block_maxima(problem, jnp.array([1.0]), key=jax.random.key(0), metric="wavy",
+                         blocks=11, block_size=37, chunk_blocks=3)
+    slopes = slope_maxima(problem, jnp.array([1.0]), key=jax.random.key(0), blocks=5,
+                          block_size=37)
+    print(len(jax.devices()), worst.devices, worst.chunk_blocks)
+    print(worst.maxima.tobytes().hex())
+    print(slopes.maxima.tobytes().hex())
+    """
+)
+
+
+def test_two_host_devices_give_identical_maxima(problem, key):
+    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    environment.pop("JAX_PLATFORMS", None)
+    completed = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICES],
+        env=environment,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    counts, worst_hex, slopes_hex = completed.stdout.split()[:3], *completed.stdout.split()[3:]
+    assert counts == ["2", "2", "4"]  # chunk of 3 rounded up to a multiple of the devices
+    worst = block_maxima(problem, DESIGN, key=key, metric="wavy", blocks=11, block_size=37)
+    slopes = slope_maxima(problem, DESIGN, key=key, blocks=5, block_size=37)
+    assert worst_hex == worst.maxima.tobytes().hex()
+    assert slopes_hex == slopes.maxima.tobytes().hex()
