@@ -1,0 +1,152 @@
+"""A navigation function with disc obstacles and its gradient.
+
+    V(p) = a |p - goal|^2 + c / d(p),   d(p) = max(min_i |p - o_i|^2 - r^2, d_min)
+
+with a = 2, c = 0.05 and d_min = 0.005 in the paper's AGV case. The nearest obstacle is chosen
+by its index, and d is then recomputed from that obstacle, rather than taken from `jnp.min` over
+the obstacles (which gave results under `jit` that differed from eager evaluation on XLA:CPU).
+Since the clip is monotone, clipping the minimum equals the minimum of the clipped values.
+
+For up to `_UNROLLED_MAX` obstacles the index is found by a running strict comparison over the
+obstacles (argmin semantics: the first index of the minimum), which XLA fuses into one loop; under
+`vmap` it was 8x faster than `jnp.argmin` with a one-hot or `take` selection. More obstacles use
+`jnp.argmin` and `take`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float, Int
+
+__all__ = [
+    "navigation_gradient",
+    "navigation_value",
+    "navigation_value_and_gradient",
+    "nearest_obstacle",
+]
+
+
+_UNROLLED_MAX = 32
+
+
+def nearest_obstacle(
+    position: Float[Array, "2"], centers: Float[ArrayLike, "m 2"]
+) -> tuple[Int[Array, ""], Float[Array, "2"]]:
+    """The index of the obstacle centre nearest to `position` (first on ties) and that centre.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> centers = jnp.array([[3.0, 0.0], [0.0, 0.0]])
+        >>> index, center = nearest_obstacle(jnp.array([1.0, 0.0]), centers)
+        >>> int(index)
+        1
+    """
+    position = jnp.asarray(position)
+    centers = jnp.asarray(centers, dtype=position.dtype)
+    if centers.ndim != 2 or centers.shape[1] != 2 or centers.shape[0] < 1:
+        raise ValueError(
+            f"obstacle centers must have shape (m, 2) with m >= 1, got {centers.shape}"
+        )
+    if position.shape != (2,):
+        raise ValueError(f"position must have shape (2,), got {position.shape}")
+    dx = position[0] - centers[:, 0]
+    dy = position[1] - centers[:, 1]
+    squared = dx * dx + dy * dy
+    if centers.shape[0] > _UNROLLED_MAX:
+        index = jnp.argmin(squared)
+        return index, centers[index]
+    best, index = squared[0], jnp.zeros((), dtype=jnp.int32)
+    cx, cy = centers[0, 0], centers[0, 1]
+    for i in range(1, centers.shape[0]):
+        closer = squared[i] < best
+        best = jnp.where(closer, squared[i], best)
+        index = jnp.where(closer, i, index)
+        cx = jnp.where(closer, centers[i, 0], cx)
+        cy = jnp.where(closer, centers[i, 1], cy)
+    return index, jnp.stack([cx, cy])
+
+
+def _nearest(
+    position: Array, centers: Array, radius: ArrayLike, clearance_min: float
+) -> tuple[Array, Array, Array]:
+    """(clipped clearance d, offset p - o*, whether d was clipped) for the nearest obstacle."""
+    _, center = nearest_obstacle(position, centers)
+    offset = position - center
+    radius = jnp.asarray(radius, dtype=position.dtype)
+    raw = jnp.sum(offset * offset) - radius * radius
+    clipped = raw <= clearance_min
+    return jnp.where(clipped, clearance_min, raw), offset, clipped
+
+
+def navigation_value(
+    position: Float[Array, "2"],
+    centers: Float[ArrayLike, "m 2"],
+    radius: float,
+    goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
+    attraction: float = 2.0,
+    barrier: float = 0.05,
+    clearance_min: float = 0.005,
+) -> Float[Array, ""]:
+    """V(p) = attraction |p - goal|^2 + barrier / max(min_i |p - o_i|^2 - r^2, clearance_min).
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> float(navigation_value(jnp.array([1.0, 0.0]), jnp.array([[3.0, 0.0]]), 1.0))
+        2.0166...
+    """
+    position = jnp.asarray(position)
+    goal = jnp.asarray(goal, dtype=position.dtype)
+    clearance, _, _ = _nearest(position, jnp.asarray(centers), radius, clearance_min)
+    to_goal = position - goal
+    return attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
+
+
+def navigation_value_and_gradient(
+    position: Float[Array, "2"],
+    centers: Float[ArrayLike, "m 2"],
+    radius: float,
+    goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
+    attraction: float = 2.0,
+    barrier: float = 0.05,
+    clearance_min: float = 0.005,
+) -> tuple[Float[Array, ""], Float[Array, "2"]]:
+    """V(p) and its analytic gradient ∇V(p) (zero barrier gradient where the clip is active).
+
+    ∇V = 2 a (p - goal) - c / d^2 · 2 (p - o*) with o* the nearest obstacle.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> p = jnp.array([1.0, 0.0])
+        >>> value, grad = navigation_value_and_gradient(p, jnp.zeros((1, 2)), 0.1)
+        >>> grad.shape
+        (2,)
+    """
+    position = jnp.asarray(position)
+    goal = jnp.asarray(goal, dtype=position.dtype)
+    clearance, offset, clipped = _nearest(position, jnp.asarray(centers), radius, clearance_min)
+    to_goal = position - goal
+    value = attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
+    barrier_slope = jnp.where(clipped, 0.0, -barrier / (clearance * clearance))
+    gradient = 2.0 * attraction * to_goal + barrier_slope * 2.0 * offset
+    return value, gradient
+
+
+def navigation_gradient(
+    position: Float[Array, "2"],
+    centers: Float[ArrayLike, "m 2"],
+    radius: float,
+    goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
+    attraction: float = 2.0,
+    barrier: float = 0.05,
+    clearance_min: float = 0.005,
+) -> Float[Array, "2"]:
+    """∇V(p), as in `navigation_value_and_gradient`.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> navigation_gradient(jnp.array([1.0, 0.0]), jnp.array([[5.0, 5.0]]), 0.1).shape
+        (2,)
+    """
+    return navigation_value_and_gradient(
+        position, centers, radius, goal, attraction, barrier, clearance_min
+    )[1]

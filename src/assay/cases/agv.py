@@ -1,0 +1,494 @@
+"""The AGV beacon-placement case (paper Sec. VI-A, appendix Table I).
+
+A unicycle robot drives from near (-2.2, 0.5) to the origin through a doorway in a wall of disc
+obstacles. It follows the gradient of a navigation function evaluated at its EKF estimate; the EKF
+fuses a compass and squared ranges to two beacons. The design θ is
+[k_p, v_scale, b1x, b1y, b2x, b2y]: the controller's turning and speed gains and the beacon
+positions. The exogenous parameters are the initial state and the actuation and measurement
+noise at each of the 60 steps.
+
+Two variants share one simulator and differ only in three flags (`Variant`):
+
+- ``"paper"`` keeps the three defects of the authors' original code: the squared-range Jacobian
+  rows are 2·ẑ_i·(p̂ - b_i), scaled by the predicted squared range ẑ_i = |p̂ - b_i|^2, instead of
+  2·(p̂ - b_i); the
+  measurement is taken at the state before the step but corrects the prediction after it; the
+  heading residual is not wrapped.
+- ``"corrected"`` (the default) uses the exact Jacobian, measures the post-step state and wraps
+  the heading residual to (-π, π].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+from jaxtyping import Array, Float
+
+from assay._types import Design, Exogenous
+from assay.blocks import control, dynamics, ekf, navigation, sensing
+from assay.problem import DesignProblem
+
+__all__ = [
+    "DT",
+    "GOAL",
+    "INITIAL_COVARIANCE",
+    "INITIAL_DESIGN",
+    "INITIAL_MEAN",
+    "MEASUREMENT_COVARIANCE",
+    "OBSTACLES",
+    "OBSTACLE_RADIUS",
+    "PAPER_OPTIMUM",
+    "PROCESS_COVARIANCE",
+    "STEPS",
+    "VARIANTS",
+    "AGVTrace",
+    "Variant",
+    "cost",
+    "initial_carry",
+    "max_estimation_error",
+    "measurement",
+    "measurement_jacobian",
+    "plot_trajectories",
+    "problem",
+    "simulate",
+    "step",
+    "trajectories",
+]
+
+DT = 0.5
+"""Time step (s)."""
+STEPS = 60
+"""Number of steps (a 30 s horizon)."""
+GOAL = np.zeros(2)
+"""The goal position (m)."""
+OBSTACLE_RADIUS = 0.2
+"""Radius of every obstacle disc (m)."""
+OBSTACLES = np.array(
+    [(-1.5 - 0.01 * k, sign * (0.4 + 0.1 * k)) for sign in (1.0, -1.0) for k in range(6)]
+)
+"""Obstacle centres (12, 2): two rows of discs forming a wall with a door around y = 0."""
+INITIAL_MEAN = np.array([-2.2, 0.5, 0.0])
+"""Mean initial state [x, y, θ]; the EKF starts here."""
+INITIAL_COVARIANCE = 0.001 * np.eye(3)
+"""Initial-state covariance P0 (also the EKF's initial covariance)."""
+PROCESS_COVARIANCE = DT**2 * np.diag([0.001, 0.001, 0.01])
+"""Actuation-noise covariance Q = dt^2 diag(0.001, 0.001, 0.01)."""
+MEASUREMENT_COVARIANCE = np.diag([0.1, 0.01, 0.01])
+"""Measurement-noise covariance R for the measurement ordered [heading, |p-b1|^2, |p-b2|^2].
+
+The paper's table writes diag(0.1, 0.01, 0.01) for [range1, range2, heading]; the authors' code
+applied these variances to [heading, range1, range2]. We order the measurement that way, so the
+heading has variance 0.1 and each squared range 0.01, as in the code that produced the results.
+"""
+INITIAL_DESIGN = np.array([0.5, 0.1, -2.0, 0.0, -0.1, 0.0])
+"""The paper's initial design [k_p, v_scale, b1x, b1y, b2x, b2y]."""
+PAPER_OPTIMUM = np.array([2.535, 0.0931, -1.695, -1.0, 0.0, -0.828])
+"""The optimized design logged by the authors' original run (mean cost 3.145 there)."""
+LOWER = np.array([-np.inf, -np.inf, -3.0, -1.0, -3.0, -1.0])
+UPPER = np.array([np.inf, np.inf, 0.0, 1.0, 0.0, 1.0])
+_ANGLE_MASK = np.array([True, False, False])
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """Which of the original code's three defects the simulator reproduces.
+
+    Attributes:
+        scaled_range_jacobian: use 2·ẑ_i·(p̂ - b_i) as the squared-range Jacobian rows (ẑ_i the
+            predicted squared range at the estimate p̂) instead of the exact 2·(p̂ - b_i).
+        measure_before_step: measure the state before the step, but use the measurement to
+            correct the prediction for the state after it.
+        wrap_angles: wrap the heading residual to (-π, π] in the EKF update.
+    """
+
+    scaled_range_jacobian: bool = False
+    measure_before_step: bool = False
+    wrap_angles: bool = True
+
+
+VARIANTS: dict[str, Variant] = {
+    "corrected": Variant(),
+    "paper": Variant(scaled_range_jacobian=True, measure_before_step=True, wrap_angles=False),
+}
+"""The named variants of the case."""
+
+
+def _variant(variant: str | Variant) -> Variant:
+    if isinstance(variant, Variant):
+        return variant
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown AGV variant {variant!r}; choose one of {sorted(VARIANTS)}")
+    return VARIANTS[variant]
+
+
+class AGVTrace(eqx.Module):
+    """What one AGV simulation returns.
+
+    The state-like fields have `STEPS + 1` entries, t = 0 (the initial state and the EKF prior)
+    through t = STEPS; `controls` has `STEPS` entries, the control applied in each step.
+
+    Attributes:
+        states: true states [x, y, θ].
+        estimates: EKF means (the prior at t = 0, posteriors after).
+        covariances: EKF covariances, as `estimates`.
+        values: the navigation function V at the true position.
+        controls: the controls [v, ω].
+    """
+
+    states: Float[Array, "T+1 3"]
+    estimates: Float[Array, "T+1 3"]
+    covariances: Float[Array, "T+1 3 3"]
+    values: Float[Array, " T+1"]
+    controls: Float[Array, "T 2"]
+
+
+class _Carry(eqx.Module):
+    state: Float[Array, "3"]
+    belief: ekf.EKFState
+
+
+def _unpack(theta: Float[Array, "6"]) -> tuple[Array, Array, Array]:
+    theta = jnp.asarray(theta)
+    if theta.shape != (6,):
+        raise ValueError(
+            f"an AGV design is [k_p, v_scale, b1x, b1y, b2x, b2y] of shape (6,), got {theta.shape}"
+        )
+    return theta[0], theta[1], theta[2:].reshape(2, 2)
+
+
+def _navigation(position: Array) -> tuple[Array, Array]:
+    return navigation.navigation_value_and_gradient(
+        position,
+        OBSTACLES,
+        OBSTACLE_RADIUS,
+        GOAL,
+        attraction=2.0,
+        barrier=0.05,
+        clearance_min=0.005,
+    )
+
+
+def initial_carry(initial_state: Float[Array, "3"]) -> _Carry:
+    """The simulation state before the first step: true state and the EKF's prior N(q̄0, P0).
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> initial_carry(jnp.array([-2.2, 0.5, 0.0])).belief.cov.shape
+        (3, 3)
+    """
+    initial_state = jnp.asarray(initial_state)
+    dtype = initial_state.dtype
+    belief = ekf.init(jnp.asarray(INITIAL_MEAN, dtype), jnp.asarray(INITIAL_COVARIANCE, dtype))
+    return _Carry(state=initial_state, belief=belief)
+
+
+def measurement(theta: Float[Array, "6"], state: Float[Array, "3"]) -> Float[Array, "3"]:
+    """The noise-free measurement [heading, |p - b1|^2, |p - b2|^2] of a state.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> measurement(jnp.array(INITIAL_DESIGN), jnp.array([-2.0, 1.0, 0.5])).round(2)
+        Array([0.5 , 1.  , 4.61], dtype=float64)
+    """
+    _, _, beacons = _unpack(theta)
+    return jnp.concatenate([sensing.compass(state), sensing.squared_ranges(state, beacons)])
+
+
+def measurement_jacobian(
+    theta: Float[Array, "6"], mean: Float[Array, "3"], variant: str | Variant = "corrected"
+) -> Float[Array, "3 3"]:
+    """The measurement Jacobian the EKF uses at `mean`: exact, or the paper's scaled rows.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> measurement_jacobian(jnp.array(INITIAL_DESIGN), jnp.array([-2.0, 1.0, 0.5]))[1]
+        Array([0., 2., 0.], dtype=float64)
+    """
+    flags = _variant(variant)
+    _, _, beacons = _unpack(theta)
+    range_rows = sensing.squared_range_jacobian(mean, beacons)
+    if flags.scaled_range_jacobian:
+        range_rows = sensing.squared_ranges(mean, beacons)[:, None] * range_rows
+    return jnp.concatenate([sensing.compass_jacobian(mean), range_rows])
+
+
+def step(
+    theta: Float[Array, "6"],
+    carry: _Carry,
+    noise: tuple[Float[Array, "3"], Float[Array, "3"]],
+    variant: str | Variant = "corrected",
+) -> tuple[_Carry, tuple[Array, Array, Array, Array, Array]]:
+    """One simulation step: navigate and control on the estimate, move, predict, measure, update.
+
+    Args:
+        theta: the design [k_p, v_scale, b1x, b1y, b2x, b2y].
+        carry: the state from `initial_carry` or the previous step.
+        noise: (actuation noise w_t, measurement noise v_t) for this step.
+        variant: a name in `VARIANTS` or a `Variant`.
+
+    Returns:
+        The new carry and (state, estimate, covariance, V(state), control) after the step.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> carry = initial_carry(jnp.array([-2.2, 0.5, 0.0]))
+        >>> carry, out = step(jnp.array(INITIAL_DESIGN), carry, (jnp.zeros(3), jnp.zeros(3)))
+        >>> out[0].shape
+        (3,)
+    """
+    flags = _variant(variant)
+    k_p, v_scale, _ = _unpack(theta)
+    actuation_noise, measurement_noise = noise
+    dtype = carry.state.dtype
+    Q = jnp.asarray(PROCESS_COVARIANCE, dtype)
+    R = jnp.asarray(MEASUREMENT_COVARIANCE, dtype)
+
+    belief = carry.belief
+    _, gradient = _navigation(belief.mean[:2])
+    u = control.gradient_controller(belief.mean[2], gradient, k_p, v_scale)
+    new_state = dynamics.dubins_step(carry.state, u, DT, actuation_noise)
+
+    belief = ekf.predict(
+        belief,
+        lambda q, u: dynamics.dubins_step(q, u, DT),
+        u,
+        Q,
+        jacobian=lambda q, u: dynamics.dubins_jacobian(q, u, DT),
+    )
+
+    def measure(q: Array) -> Array:
+        return measurement(theta, q)
+
+    measured = carry.state if flags.measure_before_step else new_state
+    z = measure(measured) + measurement_noise
+    H = measurement_jacobian(theta, belief.mean, flags)
+    belief = ekf.update(
+        belief, measure, z, R, jacobian=H, angle_mask=_ANGLE_MASK if flags.wrap_angles else None
+    )
+    value, _ = _navigation(new_state[:2])
+    out = (new_state, belief.mean, belief.cov, value, u)
+    return _Carry(state=new_state, belief=belief), out
+
+
+def simulate(
+    theta: Float[Array, "6"], phi: Exogenous, variant: str | Variant = "corrected"
+) -> AGVTrace:
+    """Simulate `STEPS` steps of the AGV for design `theta` and one exogenous draw `phi`.
+
+    Args:
+        theta: the design [k_p, v_scale, b1x, b1y, b2x, b2y].
+        phi: a dict with "initial_state" (3,), "actuation_noise" (STEPS, 3) and
+            "measurement_noise" (STEPS, 3), as drawn by `problem().sample_exogenous`.
+        variant: a name in `VARIANTS` or a `Variant`.
+
+    Returns:
+        The trace after each step.
+
+    Example:
+        >>> import jax, jax.numpy as jnp
+        >>> p = problem()
+        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
+        >>> simulate(p.design, phi).states.shape
+        (61, 3)
+    """
+    flags = _variant(variant)
+    theta = jnp.asarray(theta)
+    dtype = theta.dtype
+    noise = (
+        jnp.asarray(phi["actuation_noise"], dtype),
+        jnp.asarray(phi["measurement_noise"], dtype),
+    )
+    if noise[0].shape != (STEPS, 3) or noise[1].shape != (STEPS, 3):
+        raise ValueError(
+            f"actuation_noise and measurement_noise must have shape ({STEPS}, 3), got "
+            f"{noise[0].shape} and {noise[1].shape}"
+        )
+    carry = initial_carry(jnp.asarray(phi["initial_state"], dtype))
+    # Rematerialize each step in the backward pass: saving only the carry per step, rather than
+    # every intermediate, halved value-and-gradient time (fewer stacked residual buffers).
+    body = jax.checkpoint(lambda c, n: step(theta, c, n, flags))
+    _, (states, estimates, covariances, values, controls) = jax.lax.scan(body, carry, noise)
+    first_value, _ = _navigation(carry.state[:2])
+
+    def prepend(first: Array, rest: Array) -> Array:
+        return jnp.concatenate([first[None], rest])
+
+    return AGVTrace(
+        states=prepend(carry.state, states),
+        estimates=prepend(carry.belief.mean, estimates),
+        covariances=prepend(carry.belief.cov, covariances),
+        values=prepend(first_value, values),
+        controls=controls,
+    )
+
+
+def cost(trace: AGVTrace) -> Float[Array, ""]:
+    """The paper's cost: 100·mean(q - q̂)^2 + mean q^2 + 0.1·mean V + 0.1·max V.
+
+    As in the code that produced the paper's numbers, the means of the squared terms run over
+    time and over the components of q = [x, y, θ] (so they are the time means of |q - q̂|^2 / 3
+    and |q|^2 / 3), and every mean runs over all `STEPS + 1` trace entries, t = 0 included.
+    With these choices the "paper" variant reproduces the logged mean costs (3.94 initial,
+    3.145 optimized, variance 0.116) within sampling error; the paper's Table I writes the
+    squared norms and a sum from t = 1.
+
+    Example:
+        >>> import jax, jax.numpy as jnp
+        >>> p = problem()
+        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
+        >>> float(cost(simulate(p.design, phi))) > 0
+        True
+    """
+    error = trace.states - trace.estimates
+    estimation = jnp.mean(error * error)
+    goal = jnp.mean(trace.states * trace.states)
+    return 100.0 * estimation + goal + 0.1 * jnp.mean(trace.values) + 0.1 * jnp.max(trace.values)
+
+
+def max_estimation_error(trace: AGVTrace) -> Float[Array, ""]:
+    """The largest xy estimation error |p_t - p̂_t| over the run (metres).
+
+    Example:
+        >>> import jax, jax.numpy as jnp
+        >>> p = problem()
+        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
+        >>> float(max_estimation_error(simulate(p.design, phi))) >= 0
+        True
+    """
+    error = trace.states[:, :2] - trace.estimates[:, :2]
+    return jnp.sqrt(jnp.max(jnp.sum(error * error, axis=-1)))
+
+
+def _step_noise(covariance: np.ndarray, dtype: Any) -> dist.Distribution:
+    """Independent N(0, diag(covariance)) noise at each of the STEPS steps, as one event."""
+    std = jnp.asarray(np.sqrt(np.diag(covariance)), dtype)
+    return dist.Normal(jnp.zeros(3, dtype), std).expand((STEPS, 3)).to_event(2)
+
+
+def problem(variant: str = "corrected") -> DesignProblem:
+    """The AGV beacon-placement design problem.
+
+    Args:
+        variant: "corrected" (default) or "paper" (the original code's defects; see `Variant`).
+
+    Returns:
+        A `DesignProblem` with the paper's initial design, bounds, noise distributions, cost
+        and the metric "max_estimation_error".
+
+    Example:
+        >>> p = problem("paper")
+        >>> p.size, sorted(p.exogenous)
+        (6, ['actuation_noise', 'initial_state', 'measurement_noise'])
+    """
+    flags = _variant(variant)
+    float_dtype = jnp.result_type(float)
+    exogenous = {
+        "initial_state": dist.MultivariateNormal(
+            jnp.asarray(INITIAL_MEAN, float_dtype),
+            covariance_matrix=jnp.asarray(INITIAL_COVARIANCE, float_dtype),
+        ),
+        "actuation_noise": _step_noise(PROCESS_COVARIANCE, float_dtype),
+        "measurement_noise": _step_noise(MEASUREMENT_COVARIANCE, float_dtype),
+    }
+
+    def simulate_variant(theta: Design, phi: Exogenous) -> AGVTrace:
+        return simulate(theta, phi, flags)
+
+    return DesignProblem(
+        design=jnp.asarray(INITIAL_DESIGN, float_dtype),
+        exogenous=exogenous,
+        simulate=simulate_variant,
+        cost=cost,
+        lower=LOWER,
+        upper=UPPER,
+        metrics={"max_estimation_error": max_estimation_error},
+        name=f"agv-{variant}",
+    )
+
+
+def trajectories(
+    design: Float[Array, "6"], phis: Exogenous, variant: str | Variant = "corrected"
+) -> tuple[Float[Array, "N T 2"], Float[Array, "N T 2"]]:
+    """True and estimated xy paths for a batch of exogenous draws, t = 0 included.
+
+    Returns:
+        (true paths, estimated paths), each (N, STEPS + 1, 2).
+
+    Example:
+        >>> import jax
+        >>> p = problem()
+        >>> true, est = trajectories(p.design, p.sample_exogenous(jax.random.key(0), 3))
+        >>> true.shape
+        (3, 61, 2)
+    """
+    flags = _variant(variant)
+    traces = jax.jit(jax.vmap(lambda phi: simulate(design, phi, flags)))(phis)
+    return traces.states[..., :2], traces.estimates[..., :2]
+
+
+def plot_trajectories(
+    ax: Any,
+    design: Float[Array, "6"],
+    true_paths: Float[Array, "N T 2"],
+    estimated_paths: Float[Array, "N T 2"] | None = None,
+    resolution: int = 200,
+) -> Any:
+    """Draw the navigation function, obstacles, beacons and paths on a matplotlib Axes.
+
+    Args:
+        ax: a matplotlib Axes to draw on (nothing is shown or saved).
+        design: the design whose beacons are drawn.
+        true_paths: (N, T, 2) true xy paths, as from `trajectories`.
+        estimated_paths: optional (N, T, 2) estimated paths, drawn dashed.
+        resolution: grid points per axis for the navigation-function field.
+
+    Returns:
+        The Axes.
+
+    Example:
+        >>> import jax, matplotlib
+        >>> matplotlib.use("Agg")
+        >>> import matplotlib.pyplot as plt
+        >>> p = problem()
+        >>> true, est = trajectories(p.design, p.sample_exogenous(jax.random.key(0), 2))
+        >>> ax = plot_trajectories(plt.figure().gca(), p.design, true, est, resolution=20)
+    """
+    from matplotlib.patches import Circle
+
+    theta = np.asarray(design, dtype=np.float64)
+    if theta.shape != (6,):
+        raise ValueError(f"design must have shape (6,), got {theta.shape}")
+    paths = np.asarray(true_paths)
+    if paths.ndim != 3 or paths.shape[-1] != 2:
+        raise ValueError(f"true_paths must have shape (N, T, 2), got {paths.shape}")
+    xs = np.linspace(-3.0, 0.5, resolution)
+    ys = np.linspace(-1.25, 1.25, resolution)
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    values = jax.vmap(lambda p: _navigation(p)[0])(jnp.asarray(grid))
+    field = np.log10(np.asarray(values).reshape(resolution, resolution))
+    mesh = ax.contourf(xs, ys, field, levels=30, cmap="magma_r", alpha=0.8)
+    ax.figure.colorbar(mesh, ax=ax, label="log10 V")
+    for center in OBSTACLES:
+        ax.add_patch(Circle(tuple(center), OBSTACLE_RADIUS, color="0.3", zorder=2))
+    for path in paths:
+        ax.plot(path[:, 0], path[:, 1], color="tab:blue", lw=0.8, alpha=0.7, zorder=3)
+    if estimated_paths is not None:
+        for path in np.asarray(estimated_paths):
+            ax.plot(path[:, 0], path[:, 1], color="tab:cyan", lw=0.8, ls="--", alpha=0.7, zorder=3)
+    beacons = theta[2:].reshape(2, 2)
+    ax.scatter(
+        beacons[:, 0], beacons[:, 1], marker="^", s=80, color="tab:red", zorder=4, label="beacons"
+    )
+    ax.scatter([GOAL[0]], [GOAL[1]], marker="s", s=60, color="tab:green", zorder=4, label="goal")
+    ax.set_xlim(xs[0], xs[-1])
+    ax.set_ylim(ys[0], ys[-1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    return ax
