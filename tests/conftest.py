@@ -1,10 +1,7 @@
-"""Run JAX strictly: rank promotion raises, float64 where the numerics need it."""
+"""Shared fixtures; the strict JAX settings live in the repository's root conftest.py."""
 
 import jax
 import pytest
-
-jax.config.update("jax_numpy_rank_promotion", "raise")
-jax.config.update("jax_enable_x64", True)
 
 
 @pytest.fixture

@@ -3,16 +3,40 @@
 The public API is re-exported here; see the README for a tour.
 """
 
+from assay.certify import (
+    BlockMaxima,
+    Certificate,
+    GEVFit,
+    Soundness,
+    block_maxima,
+    certify,
+    coverage_study,
+    fit_gev,
+    ks_soundness,
+    sensitivity,
+    slope_maxima,
+)
 from assay.optimize import IterationRecord, NonFiniteObjectiveError, OptimizeResult, optimize
 from assay.problem import DesignProblem
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "BlockMaxima",
+    "Certificate",
     "DesignProblem",
+    "GEVFit",
     "IterationRecord",
     "NonFiniteObjectiveError",
     "OptimizeResult",
+    "Soundness",
     "__version__",
+    "block_maxima",
+    "certify",
+    "coverage_study",
+    "fit_gev",
+    "ks_soundness",
     "optimize",
+    "sensitivity",
+    "slope_maxima",
 ]

@@ -115,6 +115,247 @@ def command_optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_config(args: argparse.Namespace):
+    from assay.pipeline import RunConfig
+
+    if args.config:
+        if args.case is not None:
+            raise UsageError("give a case or --config, not both (the file names its case)")
+        return RunConfig.from_toml(args.config)
+    if args.case is None:
+        raise UsageError("give a case (e.g. `assay run agv`) or --config FILE")
+    return RunConfig(
+        case=args.case,
+        options=_problem_options(args),
+        samples=args.samples,
+        variance_weight=args.variance_weight,
+        method=args.method,
+        gradient=args.gradient,
+        seed=args.seed,
+        max_iterations=args.max_iterations,
+        metric=getattr(args, "metric", None),
+        blocks=getattr(args, "blocks", 1000),
+        block_size=getattr(args, "block_size", 1000),
+        holdout=getattr(args, "holdout", 200),
+        fit=getattr(args, "fit", "mle"),
+    )
+
+
+def command_run(args: argparse.Namespace) -> int:
+    from assay.pipeline import run
+
+    config = _run_config(args)
+    out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}")
+    summary = run(config, out)
+    initial, optimized = summary["initial"], summary["optimized"]
+    metric = summary["metric"]
+    print(
+        table(
+            [
+                ("mean cost", initial["mean"], optimized["mean"]),
+                ("variance of cost", initial["variance"], optimized["variance"]),
+                (f"97% bound on {metric}", initial["bound"], optimized["bound"]),
+            ],
+            ("", "initial", "optimized"),
+        )
+    )
+    if summary["improvement"] is not None:
+        print(f"improvement (initial bound / optimized bound): {summary['improvement']:.2f}x")
+    timings = summary["timings"]
+    print(
+        f"times: compile {timings['compile']:.1f} s, optimize {timings['optimize']:.1f} s "
+        f"(compile included), certify {timings['certify']:.1f} s"
+    )
+    print(summary["statements"]["optimized"])
+    print(f"wrote {out}/")
+    return 0
+
+
+def command_ablate(args: argparse.Namespace) -> int:
+    from assay.pipeline import ablate
+
+    config = _run_config(args)
+    out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}-ablation")
+    rows = ablate(config, out)
+    print(
+        table(
+            [
+                (r["run"], r["mean"], r["variance"], r["wall_time"], r["evaluations"], r["status"])
+                for r in rows
+            ],
+            ("run", "mean cost", "variance", "wall time (s)", "evaluations", "status"),
+        )
+    )
+    print(f"wrote {out}/ablation.json")
+    return 0
+
+
+def _certify_common(args: argparse.Namespace, kind: str) -> int:
+    import jax
+
+    from assay.certify.certificate import certify, sensitivity
+    from assay.runs import load_design
+
+    problem = _load(args)
+    design = load_design(args.design, problem) if args.design else problem.design
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    key = jax.random.key(args.seed)
+    common = dict(
+        key=key,
+        metric=args.metric,
+        blocks=args.blocks,
+        block_size=args.block_size,
+        holdout=args.holdout,
+        method=args.method,
+        content=args.level,
+        confidence=args.level,
+        store=out / f"maxima-{kind}.npz",
+        fit_key=jax.random.fold_in(key, 1),
+    )
+    if kind == "sensitivity":
+        vary = [name.strip() for name in args.vary.split(",")] if args.vary else None
+        certificate = sensitivity(problem, design, vary=vary, **common)
+    else:
+        certificate = certify(problem, design, **common)
+    path = certificate.save(out / f"certificate-{kind}.json")
+    print(certificate.summary_table())
+    print(certificate.statement)
+    print(f"wrote {path}")
+    return 0
+
+
+def command_certify(args: argparse.Namespace) -> int:
+    return _certify_common(args, "worst-case")
+
+
+def command_sensitivity(args: argparse.Namespace) -> int:
+    return _certify_common(args, "sensitivity")
+
+
+def _read_column(path: str, column: str | None, negate: bool):
+    import csv
+
+    import numpy as np
+
+    try:
+        with open(path, newline="") as file:
+            rows = list(csv.DictReader(file))
+    except FileNotFoundError:
+        raise UsageError(f"{path} does not exist") from None
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise UsageError(f"{path} is not a CSV file: {error}") from None
+    if not rows:
+        raise UsageError(f"{path} has no data rows under a header")
+    columns = list(rows[0])
+    if column is None:
+        if len(columns) != 1:
+            raise UsageError(f"{path} has columns {columns}: choose one with --column")
+        column = columns[0]
+    if column not in columns:
+        raise UsageError(f"{path} has no column {column!r}; its columns are {columns}")
+    try:
+        values = np.array([float(row[column]) for row in rows if row[column].strip() != ""])
+    except (TypeError, ValueError):
+        raise UsageError(f"column {column!r} of {path} has values that are not numbers") from None
+    if values.size < 10:
+        raise UsageError(
+            f"column {column!r} of {path} has {values.size} values; at least 10 needed"
+        )
+    if np.ptp(values) == 0:
+        raise UsageError(f"column {column!r} of {path} is constant; a GEV cannot be fitted")
+    return -values if negate else values
+
+
+def command_fit_gev(args: argparse.Namespace) -> int:
+    import json
+
+    import jax
+
+    from assay.certify.gev import fit_gev
+
+    values = _read_column(args.file, args.column, args.negate)
+    fit = fit_gev(values, args.method, key=jax.random.key(args.seed))
+    bound = fit.bound(content=args.level, confidence=args.level)
+    record = {
+        "mu": fit.mu,
+        "sigma": fit.sigma,
+        "xi": fit.xi,
+        "se_mu": fit.se_mu,
+        "se_sigma": fit.se_sigma,
+        "se_xi": fit.se_xi,
+        "nll": fit.nll,
+        "bound": bound,
+    }
+    if args.json:
+        print(json.dumps(record))
+        return 0
+    print(
+        table(
+            [
+                ("mu", fit.mu, fit.se_mu),
+                ("sigma", fit.sigma, fit.se_sigma),
+                ("xi", fit.xi, fit.se_xi),
+            ],
+            ("parameter", "estimate", "standard error"),
+        )
+    )
+    print(f"negative log-likelihood: {fit.nll:.6g}  ({fit.n} values, {args.method})")
+    print(
+        f"{args.level:.0%}/{args.level:.0%} upper tolerance bound: {bound:.6g} "
+        f"(P(xi < 0) = {fit.prob_bounded():.3f})"
+    )
+    for warning in fit.warnings:
+        print(f"warning: {warning}")
+    return 0
+
+
+def command_coverage(args: argparse.Namespace) -> int:
+    import jax
+
+    from assay._io import atomic_write_json
+    from assay.certify.coverage import PARENTS, coverage_study
+
+    parents = args.parents.split(",") if args.parents else sorted(PARENTS)
+    unknown = sorted(set(parents) - set(PARENTS))
+    if unknown:
+        raise UsageError(f"unknown parent(s) {unknown}; choose from {sorted(PARENTS)}")
+    rows, results = [], {}
+    for index, parent in enumerate(parents):
+        result = coverage_study(
+            parent,
+            key=jax.random.fold_in(jax.random.key(args.seed), index),
+            block_size=args.block_size,
+            blocks=args.blocks,
+            repetitions=args.repetitions,
+            content=args.level,
+            confidence=args.level,
+            method=args.method,
+        )
+        results[parent] = result.to_dict()
+        for rule, row in result.rules.items():
+            rows.append(
+                (
+                    parent,
+                    rule,
+                    row.fraction,
+                    f"[{row.ci_low:.3f}, {row.ci_high:.3f}]",
+                    row.absent,
+                    row.median_ratio,
+                )
+            )
+    print(
+        table(
+            rows,
+            ("parent", "rule", "coverage", "95% interval", "absent", "median bound / truth"),
+        )
+    )
+    if args.out:
+        atomic_write_json(Path(args.out), results)
+        print(f"wrote {args.out}")
+    return 0
+
+
 # --- the parser ----------------------------------------------------------------------------------
 
 
@@ -138,6 +379,12 @@ def _add_optimize_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-iterations", type=int, default=100)
 
 
+def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--blocks", type=int, default=1000, help="block maxima to fit (1000)")
+    parser.add_argument("--block-size", type=int, default=1000, help="runs per block (1000)")
+    parser.add_argument("--holdout", type=int, default=200, help="held-out blocks (200)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `assay` argument parser with every subcommand."""
     from assay import __version__
@@ -159,6 +406,59 @@ def build_parser() -> argparse.ArgumentParser:
     _add_optimize_options(optimize)
     optimize.add_argument("--out", default="runs/optimize", help="run directory")
     optimize.set_defaults(handler=command_optimize)
+
+    for name, handler, text in [
+        ("run", command_run, "optimize, certify initial and optimized designs, write figures"),
+        ("ablate", command_ablate, "re-solve with FD gradients and without variance weight"),
+    ]:
+        sub = commands.add_parser(name, help=text)
+        sub.add_argument("case", nargs="?", help="a built-in case or path/to/file.py:factory")
+        sub.add_argument("--variant", help="the case's variant, e.g. corrected or paper")
+        sub.add_argument("--config", help="a run.toml, or a run directory to reproduce")
+        _add_optimize_options(sub)
+        _add_sampling_options(sub)
+        sub.add_argument("--fit", choices=("mle", "bayes"), default="mle")
+        sub.add_argument("--metric", help="metric to certify (default: the case's choice)")
+        sub.add_argument("--out", help="run directory (default runs/CASE)")
+        sub.set_defaults(handler=handler)
+
+    for name, handler, text in [
+        ("certify", command_certify, "bound the worst case of a metric (Algorithm 1)"),
+        ("sensitivity", command_sensitivity, "bound the sensitivity to exogenous names (Alg. 2)"),
+    ]:
+        sub = commands.add_parser(name, help=text)
+        _add_case(sub)
+        sub.add_argument("--design", help="design.json from a run (default: the initial design)")
+        sub.add_argument("--metric", default="cost", help="metric to certify (cost)")
+        _add_sampling_options(sub)
+        sub.add_argument("--method", choices=("mle", "bayes"), default="mle")
+        sub.add_argument("--level", type=float, default=0.97, help="content and confidence")
+        sub.add_argument("--seed", type=int, default=0)
+        sub.add_argument("--out", default=f"runs/{name}", help="output directory")
+        if name == "sensitivity":
+            sub.add_argument("--vary", help="comma-separated exogenous names (default: all)")
+        sub.set_defaults(handler=handler)
+
+    fit = commands.add_parser("fit-gev", help="fit a GEV to a column of maxima in a CSV file")
+    fit.add_argument("file")
+    fit.add_argument("--column", help="column name (needed when there are several)")
+    fit.add_argument("--negate", action="store_true", help="fit -x (minima as maxima)")
+    fit.add_argument("--method", choices=("mle", "bayes"), default="mle")
+    fit.add_argument("--level", type=float, default=0.97, help="content and confidence")
+    fit.add_argument("--seed", type=int, default=0, help="seed for bayes")
+    fit.add_argument("--json", action="store_true", help="print one JSON object")
+    fit.set_defaults(handler=command_fit_gev)
+
+    coverage = commands.add_parser("coverage", help="how often bounds hold on known parents")
+    coverage.add_argument("--parents", help="comma-separated parents (default: all)")
+    coverage.add_argument("--repetitions", type=int, default=100)
+    coverage.add_argument("--blocks", type=int, default=200)
+    coverage.add_argument("--block-size", type=int, default=1000)
+    coverage.add_argument("--level", type=float, default=0.97)
+    coverage.add_argument("--method", choices=("mle", "bayes"), default="mle")
+    coverage.add_argument("--seed", type=int, default=0)
+    coverage.add_argument("--out", help="write the study as JSON here")
+    coverage.set_defaults(handler=command_coverage)
     return parser
 
 

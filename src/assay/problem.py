@@ -214,15 +214,18 @@ class DesignProblem:
                 value = jnp.asarray(self.frozen[name], dtype=jnp.result_type(float))
                 phis[name] = jnp.broadcast_to(value, shape)
             else:
-                phis[name] = distribution.sample(jax.random.fold_in(key, index), (int(n),))
+                # numpyro broadcasts parameters against the sample shape by rank promotion;
+                # allow it here so that strict user settings do not reject ordinary draws.
+                with jax.numpy_rank_promotion("allow"):
+                    phis[name] = distribution.sample(jax.random.fold_in(key, index), (int(n),))
         return phis
 
     def freeze(self, **values: Any) -> DesignProblem:
         """A new problem whose named exogenous parameters are fixed at the given values.
 
         Example:
-            >>> problem.freeze(phi=1.0).sample_exogenous(jax.random.key(0), 2)["phi"]
-            Array([1., 1.], dtype=float32)
+            >>> toy_problem.freeze(b=0.5).sample_exogenous(jax.random.key(0), 2)["b"]
+            Array([0.5, 0.5], dtype=float64)
         """
         for name, value in values.items():
             if name not in self.exogenous:
@@ -293,8 +296,10 @@ class DesignProblem:
         """Mean cost plus `variance_weight` times its unbiased variance over the batch (eq. 2).
 
         Example:
-            >>> phis = problem.sample_exogenous(jax.random.key(0), 8)
-            >>> float(problem.objective(jnp.array([1.0]), phis, 0.1)) > 0
+            >>> phis = toy_problem.sample_exogenous(jax.random.key(0), 8)
+            >>> costs = toy_problem.evaluate(jnp.array([1.0]), phis)
+            >>> value = toy_problem.objective(jnp.array([1.0]), phis, 0.1)
+            >>> bool(jnp.isclose(value, costs.mean() + 0.1 * costs.var(ddof=1)))
             True
         """
         return objective_terms(self, design, phis, variance_weight, chunk_size)[0]

@@ -1,0 +1,318 @@
+"""The main job, written once for every case: optimize, certify before and after, summarize, plot.
+
+`run` and `ablate` take a `RunConfig`, which is what `assay run --config run.toml` reads and what
+every run directory stores as `config.toml`, so a run can be reproduced from its directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import time
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from assay._io import atomic_write_bytes, atomic_write_json
+from assay.cases import CASES, load_problem
+from assay.certify.certificate import Certificate, certify
+from assay.optimize import optimize
+from assay.problem import DesignProblem
+from assay.runs import now, versions, write_optimization
+
+logger = logging.getLogger(__name__)
+
+# Keys for the stages of a run, each folded into the run's seed key.
+_OPTIMIZE, _CERTIFY, _FIT, _FIGURES = 0, 1, 2, 3
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides what a run computes.
+
+    Attributes:
+        case: a built-in case name or `path/to/file.py:factory`.
+        options: keyword options for the case's factory (e.g. `{"variant": "paper"}`).
+        samples: the optimization's sample set size N.
+        variance_weight: λ.
+        method: the optimization method.
+        gradient: "ad" or "fd".
+        seed: the seed every stage's key derives from.
+        max_iterations: the optimizer's iteration limit.
+        metric: the metric to certify (None: the case's `CERTIFY_METRIC`, else "cost").
+        blocks: block maxima to fit.
+        block_size: simulations per block.
+        holdout: further blocks for the soundness test, never used in the fit.
+        fit: "mle" or "bayes".
+        content: fraction of blocks the bound covers.
+        confidence: confidence of the bound.
+    """
+
+    case: str = "agv"
+    options: dict[str, Any] = dataclasses.field(default_factory=dict)
+    samples: int = 512
+    variance_weight: float = 0.1
+    method: str = "L-BFGS-B"
+    gradient: str = "ad"
+    seed: int = 0
+    max_iterations: int = 100
+    metric: str | None = None
+    blocks: int = 1000
+    block_size: int = 1000
+    holdout: int = 200
+    fit: str = "mle"
+    content: float = 0.97
+    confidence: float = 0.97
+
+    def to_toml(self) -> str:
+        """The configuration as TOML text that `RunConfig.from_toml` reads back."""
+        lines = []
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if field.name == "options" or value is None:
+                continue
+            lines.append(f"{field.name} = {_toml_value(value)}")
+        lines.append("")
+        lines.append("[options]")
+        lines.extend(f"{name} = {_toml_value(value)}" for name, value in self.options.items())
+        return "\n".join(lines) + "\n"
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> RunConfig:
+        """Read a configuration file; unknown keys are an error that lists the known ones."""
+        path = Path(path)
+        if path.is_dir():
+            path = path / "config.toml"
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"configuration file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ValueError(f"{path} is not valid TOML: {error}") from None
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{path}: unknown setting(s) {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+    def problem(self) -> DesignProblem:
+        """The design problem this configuration names."""
+        return load_problem(self.case, **self.options)
+
+    def certified_metric(self) -> str:
+        """The metric to certify: the configured one, or the case's own choice."""
+        if self.metric is not None:
+            return self.metric
+        if self.case in CASES:
+            module = importlib.import_module(CASES[self.case][0])
+            return str(getattr(module, "CERTIFY_METRIC", "cost"))
+        return "cost"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    raise ValueError(f"cannot write {value!r} to a TOML configuration")
+
+
+def run(
+    config: RunConfig,
+    out: str | Path,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Optimize the design, certify the initial and the optimized one, and write a run directory.
+
+    The directory gets `config.toml`, `design.json`, `history.csv`, `optimize.json`,
+    `certificate-initial.json`, `certificate-optimized.json`, `summary.json` and figures. Every
+    stage saves as it goes (the optimizer's checkpoint, the block maxima), so running again with
+    the same directory resumes an interrupted run.
+
+    Returns:
+        The summary: `initial` and `optimized` (mean, variance, bound), `improvement` (initial
+        bound / optimized bound) and `timings` (compile, optimize, certify, in seconds).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "config.toml", config.to_toml().encode())
+    problem = config.problem()
+    key = jax.random.key(config.seed)
+    metric = config.certified_metric()
+    problem.metric(metric)
+
+    result = optimize(
+        problem,
+        key=jax.random.fold_in(key, _OPTIMIZE),
+        samples=config.samples,
+        variance_weight=config.variance_weight,
+        method=config.method,
+        gradient=config.gradient,
+        max_iterations=config.max_iterations,
+        checkpoint=out / "optimize-checkpoint.npz",
+    )
+    write_optimization(out, problem, result, config.case, config.options)
+    if result.status == "interrupted":
+        raise KeyboardInterrupt
+
+    started = time.perf_counter()
+    certificates = {}
+    for label, design in [("initial", problem.design), ("optimized", result.design)]:
+        logger.info("certifying the %s design: %s", label, metric)
+        report = _stage_progress(progress, f"certify {label}")
+        certificates[label] = certify(
+            problem,
+            design,
+            key=jax.random.fold_in(key, _CERTIFY),
+            metric=metric,
+            blocks=config.blocks,
+            block_size=config.block_size,
+            holdout=config.holdout,
+            method=config.fit,  # type: ignore[arg-type]
+            content=config.content,
+            confidence=config.confidence,
+            store=out / f"maxima-{label}.npz",
+            fit_key=jax.random.fold_in(key, _FIT),
+            progress=report,
+        )
+        certificates[label].save(out / f"certificate-{label}.json")
+    certify_time = time.perf_counter() - started
+
+    summary = _summary(config, result, certificates, metric, certify_time)
+    atomic_write_json(out / "summary.json", summary)
+    write_figures(config, problem, {"initial": problem.design, "optimized": result.design}, out)
+    return summary
+
+
+def _stage_progress(
+    progress: Callable[[str, int, int], None] | None, stage: str
+) -> Callable[[int, int], None] | None:
+    if progress is None:
+        return None
+    return lambda done, total: progress(stage, done, total)
+
+
+def _summary(
+    config: RunConfig,
+    result: Any,
+    certificates: dict[str, Certificate],
+    metric: str,
+    certify_time: float,
+) -> dict[str, Any]:
+    initial, optimized = certificates["initial"].bound, certificates["optimized"].bound
+    improvement = (
+        initial / optimized
+        if initial is not None and optimized not in (None, 0.0) and np.isfinite(initial)
+        else None
+    )
+    return {
+        "case": config.case,
+        "options": config.options,
+        "metric": metric,
+        "initial": {
+            "mean": result.initial_mean,
+            "variance": result.initial_variance,
+            "bound": initial,
+        },
+        "optimized": {"mean": result.mean, "variance": result.variance, "bound": optimized},
+        "improvement": improvement,
+        "statements": {label: c.statement for label, c in certificates.items()},
+        "optimization": {
+            "status": result.status,
+            "iterations": result.iterations,
+            "evaluations": result.evaluations,
+        },
+        "timings": {
+            "compile": result.compile_time,
+            "optimize": result.run_time,
+            "certify": certify_time,
+        },
+        "provenance": {"versions": versions(), "time": now()},
+    }
+
+
+def write_figures(
+    config: RunConfig, problem: DesignProblem, designs: dict[str, Any], out: Path
+) -> list[Path]:
+    """The case's own figures (its `figures` hook) and the certificates' CDFs, as PNG files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from assay.report.figures import plot_cdf_comparison
+
+    folder = out / "figures"
+    folder.mkdir(exist_ok=True)
+    written = []
+    certificates = {
+        label: Certificate.load(out / f"certificate-{label}.json")
+        for label in designs
+        if (out / f"certificate-{label}.json").exists()
+    }
+    figures = {}
+    if certificates:
+        figures["certificate-cdf.png"] = plot_cdf_comparison(certificates)
+    if config.case in CASES:
+        module = importlib.import_module(CASES[config.case][0])
+        hook = getattr(module, "figures", None)
+        if hook is not None:
+            key = jax.random.fold_in(jax.random.key(config.seed), _FIGURES)
+            figures.update(hook(problem, designs, key))
+    for name, figure in figures.items():
+        path = folder / name
+        figure.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(figure)
+        written.append(path)
+    return written
+
+
+def ablate(config: RunConfig, out: str | Path) -> list[dict[str, Any]]:
+    """Re-solve with FD instead of AD, and with λ = 0 instead of λ, on the same sample set.
+
+    Returns one row per run (label, gradient, variance weight, mean, variance, wall time,
+    evaluations, iterations, status), and writes them to `ablation.json` in `out`.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    problem = config.problem()
+    key = jax.random.fold_in(jax.random.key(config.seed), _OPTIMIZE)
+    variants = [
+        (f"AD, λ = {config.variance_weight:g}", "ad", config.variance_weight),
+        (f"FD, λ = {config.variance_weight:g}", "fd", config.variance_weight),
+        ("AD, λ = 0", "ad", 0.0),
+    ]
+    rows = []
+    for label, gradient, weight in variants:
+        logger.info("ablation: %s", label)
+        result = optimize(
+            problem,
+            key=key,
+            samples=config.samples,
+            variance_weight=weight,
+            method=config.method,
+            gradient=gradient,
+            max_iterations=config.max_iterations,
+        )
+        rows.append(
+            {
+                "run": label,
+                "gradient": gradient,
+                "variance_weight": weight,
+                "mean": result.mean,
+                "variance": result.variance,
+                "wall_time": result.run_time,
+                "evaluations": result.evaluations,
+                "iterations": result.iterations,
+                "status": result.status,
+            }
+        )
+    atomic_write_json(out / "ablation.json", {"config": config.to_toml(), "rows": rows})
+    return rows
