@@ -20,7 +20,7 @@ import numpy as np
 
 from assay._io import atomic_write_bytes, atomic_write_json
 from assay.cases import CASES, load_problem
-from assay.certify.certificate import Certificate, certify
+from assay.certify.certificate import Certificate, certify, sensitivity
 from assay.optimize import optimize
 from assay.problem import DesignProblem
 from assay.runs import now, versions, write_optimization
@@ -28,7 +28,7 @@ from assay.runs import now, versions, write_optimization
 logger = logging.getLogger(__name__)
 
 # Keys for the stages of a run, each folded into the run's seed key.
-_OPTIMIZE, _CERTIFY, _FIT, _FIGURES = 0, 1, 2, 3
+_OPTIMIZE, _CERTIFY, _FIT, _FIGURES, _SENSITIVITY = 0, 1, 2, 3, 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,14 +104,20 @@ class RunConfig:
         """The design problem this configuration names."""
         return load_problem(self.case, **self.options)
 
+    def _case_attribute(self, name: str, default: Any) -> Any:
+        if self.case not in CASES:
+            return default
+        return getattr(importlib.import_module(CASES[self.case][0]), name, default)
+
     def certified_metric(self) -> str:
-        """The metric to certify: the configured one, or the case's own choice."""
+        """The metric to certify: the configured one, or the case's own `CERTIFY_METRIC`."""
         if self.metric is not None:
             return self.metric
-        if self.case in CASES:
-            module = importlib.import_module(CASES[self.case][0])
-            return str(getattr(module, "CERTIFY_METRIC", "cost"))
-        return "cost"
+        return str(self._case_attribute("CERTIFY_METRIC", "cost"))
+
+    def sensitivity_study(self) -> dict[str, Any] | None:
+        """The case's `SENSITIVITY` study ({"vary": names, "nominal": values}), if it has one."""
+        return self._case_attribute("SENSITIVITY", None)
 
 
 def _toml_value(value: Any) -> str:
@@ -183,6 +189,27 @@ def run(
             progress=report,
         )
         certificates[label].save(out / f"certificate-{label}.json")
+    study = config.sensitivity_study()
+    if study is not None:
+        logger.info("sensitivity of the optimized design to %s", ", ".join(study["vary"]))
+        certificates["sensitivity"] = sensitivity(
+            problem,
+            result.design,
+            key=jax.random.fold_in(key, _SENSITIVITY),
+            metric=metric,
+            vary=study["vary"],
+            nominal=study.get("nominal"),
+            blocks=config.blocks,
+            block_size=config.block_size,
+            holdout=config.holdout,
+            method=config.fit,  # type: ignore[arg-type]
+            content=config.content,
+            confidence=config.confidence,
+            store=out / "maxima-sensitivity.npz",
+            fit_key=jax.random.fold_in(key, _FIT),
+            progress=_stage_progress(progress, "sensitivity"),
+        )
+        certificates["sensitivity"].save(out / "certificate-sensitivity.json")
     certify_time = time.perf_counter() - started
 
     summary = _summary(config, result, certificates, metric, certify_time)
@@ -223,6 +250,16 @@ def _summary(
         },
         "optimized": {"mean": result.mean, "variance": result.variance, "bound": optimized},
         "improvement": improvement,
+        **(
+            {
+                "sensitivity": {
+                    "bound": certificates["sensitivity"].bound,
+                    "vary": certificates["sensitivity"].vary,
+                }
+            }
+            if "sensitivity" in certificates
+            else {}
+        ),
         "statements": {label: c.statement for label, c in certificates.items()},
         "optimization": {
             "status": result.status,
@@ -247,7 +284,7 @@ def write_figures(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from assay.report.figures import plot_cdf_comparison
+    from assay.report.figures import plot_cdf_comparison, plot_certificate_cdf
 
     folder = out / "figures"
     folder.mkdir(exist_ok=True)
@@ -260,12 +297,16 @@ def write_figures(
     figures = {}
     if certificates:
         figures["certificate-cdf.png"] = plot_cdf_comparison(certificates)
+    if (out / "certificate-sensitivity.json").exists():
+        figures["sensitivity-cdf.png"] = plot_certificate_cdf(
+            Certificate.load(out / "certificate-sensitivity.json")
+        )
     if config.case in CASES:
         module = importlib.import_module(CASES[config.case][0])
         hook = getattr(module, "figures", None)
         if hook is not None:
             key = jax.random.fold_in(jax.random.key(config.seed), _FIGURES)
-            figures.update(hook(problem, designs, key))
+            figures.update(hook(problem, designs, key, **config.options))
     for name, figure in figures.items():
         path = folder / name
         figure.savefig(path, dpi=120, bbox_inches="tight")

@@ -81,3 +81,40 @@ def test_bad_shapes_raise():
         navigation_value(jnp.zeros(2), np.zeros(3), RADIUS)
     with pytest.raises(ValueError, match=r"position must have shape \(2,\)"):
         navigation_value(jnp.zeros(3), CENTERS, RADIUS)
+
+
+def test_smoothed_value_approaches_the_exact_one():
+    # Away from obstacles the softmin's error is at most τ log m in the clearance, and the
+    # softplus clip vanishes exponentially, so V_τ -> V as τ -> 0.
+    p = jnp.array([-0.5, 0.3])
+    exact = navigation_value(p, CENTERS, RADIUS)
+    errors = [
+        abs(float(navigation_value(p, CENTERS, RADIUS, smoothing=tau) - exact))
+        for tau in (1e-1, 1e-2, 1e-3)
+    ]
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 1e-3 * float(exact)
+
+
+def test_smoothed_gradient_is_continuous_where_the_nearest_obstacle_switches():
+    # Two points either side of the bisector of two obstacles: the exact gradient jumps, the
+    # smoothed one changes by no more than its Lipschitz constant times the distance.
+    centers = jnp.array([[0.0, 0.5], [0.0, -0.5]])
+    below, above = jnp.array([0.3, -1e-6]), jnp.array([0.3, 1e-6])
+    exact_jump = (
+        navigation_value_and_gradient(above, centers, 0.2)[1]
+        - (navigation_value_and_gradient(below, centers, 0.2)[1])
+    )
+    smooth = [
+        navigation_value_and_gradient(q, centers, 0.2, smoothing=0.01)[1] for q in (below, above)
+    ]
+    assert float(jnp.linalg.norm(exact_jump)) > 0.1
+    assert float(jnp.linalg.norm(smooth[1] - smooth[0])) < 1e-3
+    np.testing.assert_allclose(
+        smooth[0], jax.grad(navigation_value)(below, centers, 0.2, smoothing=0.01), rtol=1e-10
+    )
+
+
+def test_negative_smoothing_is_an_error():
+    with pytest.raises(ValueError, match="smoothing"):
+        navigation_value(jnp.zeros(2), CENTERS, RADIUS, smoothing=-1.0)

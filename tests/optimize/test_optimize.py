@@ -231,3 +231,33 @@ def test_non_scalar_cost_is_an_error(key):
     problem = linear_noise_problem(cost=lambda t: jnp.stack([t["theta"], t["phi"]]))
     with pytest.raises(ValueError, match="scalar"):
         assay.optimize(problem, key=key)
+
+
+def test_automatic_scale_is_a_power_of_two_typical_size():
+    from assay.optimize.scipy import automatic_scale
+
+    x0 = np.array([0.5, 0.1, -2.0, 0.0, 3.0])
+    lower = np.array([-np.inf, -np.inf, -3.0, -1.0, -np.inf])
+    upper = np.array([np.inf, np.inf, 0.0, 1.0, np.inf])
+    scale = automatic_scale(x0, lower, upper)
+    np.testing.assert_array_equal(scale, [0.5, 0.125, 2.0, 1.0, 4.0])
+    np.testing.assert_array_equal((x0 / scale) * scale, x0)
+
+
+@pytest.mark.parametrize("scale", ["auto", None])
+def test_badly_scaled_problem_converges_either_way(key, scale):
+    # Two parameters whose sizes differ by 1e3: the minimum is at (1e-3, 1).
+    problem = assay.DesignProblem(
+        jnp.array([2e-3, 3.0]),
+        exogenous=STANDARD_NORMAL,
+        simulate=lambda theta, phi: theta,
+        cost=lambda x: (x[0] / 1e-3 - 1.0) ** 2 + (x[1] - 1.0) ** 2,
+    )
+    result = assay.optimize(problem, key=key, samples=4, variance_weight=0.0, scale=scale)
+    np.testing.assert_allclose(result.design, [1e-3, 1.0], rtol=1e-5)
+    assert result.settings["scale"] == scale
+
+
+def test_unknown_scale_is_an_error(key):
+    with pytest.raises(ValueError, match="scale"):
+        assay.optimize(linear_noise_problem(), key=key, scale="unit")

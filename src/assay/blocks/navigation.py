@@ -11,10 +11,19 @@ For up to `_UNROLLED_MAX` obstacles the index is found by a running strict compa
 obstacles (argmin semantics: the first index of the minimum), which XLA fuses into one loop; under
 `vmap` it was 8x faster than `jnp.argmin` with a one-hot or `take` selection. More obstacles use
 `jnp.argmin` and `take`.
+
+With `smoothing = τ > 0` both the minimum and the clip are replaced by smooth versions,
+    d_τ(p) = d_min + τ softplus((softmin_τ(|p - o_i|^2 - r^2) - d_min) / τ),
+    softmin_τ(x) = -τ log Σ_i exp(-x_i / τ),
+so V and ∇V are smooth: the controller that follows ∇V no longer jumps where the nearest
+obstacle changes or the clip engages, and simulated trajectories become differentiable functions
+of the design (an exact V makes single runs' costs jump, which stalls quasi-Newton line searches).
+softmin_τ lies within τ log m below the true minimum, so d_τ ≈ d where obstacles are far.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float, Int
 
@@ -78,6 +87,21 @@ def _nearest(
     return jnp.where(clipped, clearance_min, raw), offset, clipped
 
 
+def _smooth_clearance(
+    position: Array, centers: Array, radius: ArrayLike, clearance_min: float, smoothing: float
+) -> Array:
+    offsets = position[None, :] - centers
+    radius = jnp.asarray(radius, dtype=position.dtype)
+    raw = jnp.sum(offsets * offsets, axis=1) - radius * radius
+    nearest = -smoothing * jax.nn.logsumexp(-raw / smoothing)
+    return clearance_min + smoothing * jax.nn.softplus((nearest - clearance_min) / smoothing)
+
+
+def _check_smoothing(smoothing: float) -> None:
+    if not smoothing >= 0:
+        raise ValueError(f"smoothing must be >= 0 (0 for the exact function), got {smoothing!r}")
+
+
 def navigation_value(
     position: Float[Array, "2"],
     centers: Float[ArrayLike, "m 2"],
@@ -86,6 +110,7 @@ def navigation_value(
     attraction: float = 2.0,
     barrier: float = 0.05,
     clearance_min: float = 0.005,
+    smoothing: float = 0.0,
 ) -> Float[Array, ""]:
     """V(p) = attraction |p - goal|^2 + barrier / max(min_i |p - o_i|^2 - r^2, clearance_min).
 
@@ -94,9 +119,14 @@ def navigation_value(
         >>> float(navigation_value(jnp.array([1.0, 0.0]), jnp.array([[3.0, 0.0]]), 1.0))
         2.0166...
     """
+    _check_smoothing(smoothing)
     position = jnp.asarray(position)
     goal = jnp.asarray(goal, dtype=position.dtype)
-    clearance, _, _ = _nearest(position, jnp.asarray(centers), radius, clearance_min)
+    centers = jnp.asarray(centers, dtype=position.dtype)
+    if smoothing > 0:
+        clearance = _smooth_clearance(position, centers, radius, clearance_min, smoothing)
+    else:
+        clearance, _, _ = _nearest(position, centers, radius, clearance_min)
     to_goal = position - goal
     return attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
 
@@ -109,8 +139,10 @@ def navigation_value_and_gradient(
     attraction: float = 2.0,
     barrier: float = 0.05,
     clearance_min: float = 0.005,
+    smoothing: float = 0.0,
 ) -> tuple[Float[Array, ""], Float[Array, "2"]]:
-    """V(p) and its analytic gradient ∇V(p) (zero barrier gradient where the clip is active).
+    """V(p) and its gradient ∇V(p): analytic for the exact V (zero barrier gradient where the
+    clip is active), by autodiff for the smoothed one.
 
     ∇V = 2 a (p - goal) - c / d^2 · 2 (p - o*) with o* the nearest obstacle.
 
@@ -121,6 +153,18 @@ def navigation_value_and_gradient(
         >>> grad.shape
         (2,)
     """
+    _check_smoothing(smoothing)
+    if smoothing > 0:
+        return jax.value_and_grad(navigation_value)(
+            jnp.asarray(position),
+            centers,
+            radius,
+            goal,
+            attraction,
+            barrier,
+            clearance_min,
+            smoothing,
+        )
     position = jnp.asarray(position)
     goal = jnp.asarray(goal, dtype=position.dtype)
     clearance, offset, clipped = _nearest(position, jnp.asarray(centers), radius, clearance_min)
@@ -139,6 +183,7 @@ def navigation_gradient(
     attraction: float = 2.0,
     barrier: float = 0.05,
     clearance_min: float = 0.005,
+    smoothing: float = 0.0,
 ) -> Float[Array, "2"]:
     """∇V(p), as in `navigation_value_and_gradient`.
 
@@ -148,5 +193,5 @@ def navigation_gradient(
         (2,)
     """
     return navigation_value_and_gradient(
-        position, centers, radius, goal, attraction, barrier, clearance_min
+        position, centers, radius, goal, attraction, barrier, clearance_min, smoothing
     )[1]

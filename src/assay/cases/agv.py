@@ -105,16 +105,25 @@ class Variant:
         measure_before_step: measure the state before the step, but use the measurement to
             correct the prediction for the state after it.
         wrap_angles: wrap the heading residual to (-π, π] in the EKF update.
+        navigation_smoothing: τ of the smoothed navigation function (0: the exact one). The
+            corrected variant smooths with τ = 0.01, because with the exact V single runs'
+            costs jump under tiny design changes and L-BFGS-B stalls (see docs/agv.md).
     """
 
     scaled_range_jacobian: bool = False
     measure_before_step: bool = False
     wrap_angles: bool = True
+    navigation_smoothing: float = 0.01
 
 
 VARIANTS: dict[str, Variant] = {
     "corrected": Variant(),
-    "paper": Variant(scaled_range_jacobian=True, measure_before_step=True, wrap_angles=False),
+    "paper": Variant(
+        scaled_range_jacobian=True,
+        measure_before_step=True,
+        wrap_angles=False,
+        navigation_smoothing=0.0,
+    ),
 }
 """The named variants of the case."""
 
@@ -162,7 +171,7 @@ def _unpack(theta: Float[Array, "6"]) -> tuple[Array, Array, Array]:
     return theta[0], theta[1], theta[2:].reshape(2, 2)
 
 
-def _navigation(position: Array) -> tuple[Array, Array]:
+def _navigation(position: Array, smoothing: float) -> tuple[Array, Array]:
     return navigation.navigation_value_and_gradient(
         position,
         OBSTACLES,
@@ -171,6 +180,7 @@ def _navigation(position: Array) -> tuple[Array, Array]:
         attraction=2.0,
         barrier=0.05,
         clearance_min=0.005,
+        smoothing=smoothing,
     )
 
 
@@ -250,7 +260,7 @@ def step(
     R = jnp.asarray(MEASUREMENT_COVARIANCE, dtype)
 
     belief = carry.belief
-    _, gradient = _navigation(belief.mean[:2])
+    _, gradient = _navigation(belief.mean[:2], flags.navigation_smoothing)
     u = control.gradient_controller(belief.mean[2], gradient, k_p, v_scale)
     new_state = dynamics.dubins_step(carry.state, u, DT, actuation_noise)
 
@@ -271,7 +281,7 @@ def step(
     belief = ekf.update(
         belief, measure, z, R, jacobian=H, angle_mask=_ANGLE_MASK if flags.wrap_angles else None
     )
-    value, _ = _navigation(new_state[:2])
+    value, _ = _navigation(new_state[:2], flags.navigation_smoothing)
     out = (new_state, belief.mean, belief.cov, value, u)
     return _Carry(state=new_state, belief=belief), out
 
@@ -314,7 +324,7 @@ def simulate(
     # every intermediate, halved value-and-gradient time (fewer stacked residual buffers).
     body = jax.checkpoint(lambda c, n: step(theta, c, n, flags))
     _, (states, estimates, covariances, values, controls) = jax.lax.scan(body, carry, noise)
-    first_value, _ = _navigation(carry.state[:2])
+    first_value, _ = _navigation(carry.state[:2], flags.navigation_smoothing)
 
     def prepend(first: Array, rest: Array) -> Array:
         return jnp.concatenate([first[None], rest])
@@ -438,6 +448,7 @@ def plot_trajectories(
     true_paths: Float[Array, "N T 2"],
     estimated_paths: Float[Array, "N T 2"] | None = None,
     resolution: int = 200,
+    variant: str | Variant = "corrected",
 ) -> Any:
     """Draw the navigation function, obstacles, beacons and paths on a matplotlib Axes.
 
@@ -447,6 +458,7 @@ def plot_trajectories(
         true_paths: (N, T, 2) true xy paths, as from `trajectories`.
         estimated_paths: optional (N, T, 2) estimated paths, drawn dashed.
         resolution: grid points per axis for the navigation-function field.
+        variant: whose navigation function to draw (exact or smoothed).
 
     Returns:
         The Axes.
@@ -470,7 +482,8 @@ def plot_trajectories(
     xs = np.linspace(-3.0, 0.5, resolution)
     ys = np.linspace(-1.25, 1.25, resolution)
     grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    values = jax.vmap(lambda p: _navigation(p)[0])(jnp.asarray(grid))
+    smoothing = _variant(variant).navigation_smoothing
+    values = jax.vmap(lambda p: _navigation(p, smoothing)[0])(jnp.asarray(grid))
     field = np.log10(np.asarray(values).reshape(resolution, resolution))
     mesh = ax.contourf(xs, ys, field, levels=30, cmap="magma_r", alpha=0.8)
     ax.figure.colorbar(mesh, ax=ax, label="log10 V")
@@ -492,3 +505,44 @@ def plot_trajectories(
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     return ax
+
+
+CERTIFY_METRIC = "max_estimation_error"
+"""What `assay run agv` certifies: the paper certifies the worst estimation error, not the cost."""
+
+
+def figures(
+    problem: DesignProblem,
+    designs: dict[str, Any],
+    key: Any,
+    variant: str = "corrected",
+    runs: int = 20,
+) -> dict[str, Any]:
+    """The run's case figure: simulated trajectories of each design (the paper's Figure 5).
+
+    Args:
+        problem: the AGV problem the designs belong to.
+        designs: label -> design, e.g. {"initial": ..., "optimized": ...}.
+        key: the key the shown runs are drawn from (the same runs for every design).
+        variant: the problem's variant.
+        runs: how many simulated runs to draw per design.
+
+    Returns:
+        {"trajectories.png": Figure}, one panel per design.
+
+    Example:
+        >>> p = problem()
+        >>> figs = figures(p, {"initial": p.design}, jax.random.key(0), runs=2)
+        >>> sorted(figs)
+        ['trajectories.png']
+    """
+    from matplotlib.figure import Figure
+
+    phis = problem.sample_exogenous(key, runs)
+    figure = Figure(figsize=(6.5, 3.2 * len(designs)), layout="constrained")
+    axes = figure.subplots(len(designs), 1, squeeze=False)[:, 0]
+    for ax, (label, design) in zip(axes, designs.items(), strict=True):
+        true_paths, estimated_paths = trajectories(design, phis, variant)
+        plot_trajectories(ax, design, true_paths, estimated_paths, variant=variant)
+        ax.set_title(f"{label} design: {runs} runs (solid: true, dashed: estimated)")
+    return {"trajectories.png": figure}

@@ -20,7 +20,7 @@ from assay.optimize.optax import METHODS as OPTAX_METHODS
 from assay.optimize.optax import run_adam
 from assay.optimize.result import IterationRecord, OptimizeResult
 from assay.optimize.scipy import METHODS as SCIPY_METHODS
-from assay.optimize.scipy import run_scipy
+from assay.optimize.scipy import automatic_scale, run_scipy
 from assay.problem import DesignProblem
 
 __all__ = [
@@ -50,6 +50,7 @@ def optimize(
     learning_rate: float = 1e-2,
     resample: bool = False,
     chunk_size: int | None = None,
+    scale: str | None = "auto",
     checkpoint: str | Path | None = None,
     callback: Callable[[IterationRecord], bool | None] | None = None,
 ) -> OptimizeResult:
@@ -74,6 +75,9 @@ def optimize(
         learning_rate: Adam's step size.
         resample: Adam only: a fresh sample set at every step.
         chunk_size: simulate this many samples at a time to bound memory (None: all at once).
+        scale: SciPy methods only. "auto" optimizes in units of each parameter's typical size
+            (half its box where bounded, else |θ0_i|, rounded to a power of two, so the change
+            of variables is exact); None optimizes in the design's own units.
         checkpoint: a file where the run's evaluations are saved after every iteration; if it
             exists, the run replays it and continues, reaching the same result as an
             uninterrupted run.
@@ -101,8 +105,11 @@ def optimize(
     """
     started = time.perf_counter()
     _check_arguments(problem, samples, variance_weight, method, gradient, max_iterations, resample)
+    if scale not in ("auto", None):
+        raise ValueError(f'scale must be "auto" or None, got {scale!r}')
     x0 = np.asarray(problem.flatten(problem.design), dtype=np.float64)
     lower, upper = problem.flat_bounds()
+    scales = automatic_scale(x0, lower, upper) if scale == "auto" else np.ones_like(x0)
     fixed = problem.sample_exogenous(key, samples)
     _check_cost_is_scalar(problem, fixed)
 
@@ -122,6 +129,7 @@ def optimize(
         "initial_design": x0.tolist(),
         "max_iterations": int(max_iterations),
         "tolerance": tolerance,
+        "scale": scale if method in SCIPY_METHODS else None,
     }
     function = make_value_and_grad(problem, variance_weight, gradient, chunk_size)
     evaluator = Evaluator(
@@ -173,6 +181,7 @@ def optimize(
                 max_iterations,
                 tolerance,
                 on_iteration,
+                scales,
             )
         else:
             outcome = run_adam(
@@ -202,6 +211,8 @@ def optimize(
         status = "converged"
     elif len(history) >= max_iterations:
         status = "max_iterations"
+    elif "ABNORMAL" in outcome["message"] and final.objective < initial.objective:
+        status = "stalled"
     else:
         status = "failed"
     return OptimizeResult(

@@ -40,7 +40,9 @@ class OptimizeResult:
         iterations: iterations the method completed.
         evaluations: objective-and-gradient evaluations (replayed ones from a checkpoint included).
         success: whether the method reports convergence.
-        status: "converged", "max_iterations", "stopped", "interrupted" or "failed".
+        status: "converged"; "max_iterations"; "stopped" (by the callback); "interrupted"
+            (Ctrl-C); "stalled" (L-BFGS-B's line search found no further decrease after
+            improving on the initial design, typical of a non-smooth objective); or "failed".
         message: the method's own words.
         history: one `IterationRecord` per iteration.
         compile_time: seconds spent compiling the objective and gradient.

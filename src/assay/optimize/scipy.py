@@ -25,26 +25,36 @@ def run_scipy(
     max_iterations: int,
     tolerance: float | None,
     on_iteration: Callable[[np.ndarray], bool],
+    scale: np.ndarray,
 ) -> dict[str, Any]:
     """Minimize with `scipy.optimize.minimize`, the objective and gradient from `evaluator`.
 
+    SciPy works on y = x / scale (`scale` holds powers of two, so the change of variables is
+    exact in floating point); `evaluator` and `on_iteration` see designs x in the user's units.
     `on_iteration(x)` runs after every iteration; returning True stops the run.
     """
 
-    def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
-        evaluation = evaluator(x)
-        return evaluation.objective, evaluation.gradient
+    def fun(y: np.ndarray) -> tuple[float, np.ndarray]:
+        evaluation = evaluator(y * scale)
+        return evaluation.objective, evaluation.gradient * scale
 
     def callback(intermediate_result: scipy.optimize.OptimizeResult) -> None:
-        if on_iteration(np.asarray(intermediate_result.x, dtype=np.float64)):
+        if on_iteration(np.asarray(intermediate_result.x, dtype=np.float64) * scale):
             raise StopIteration
 
     bounds = None
     if np.isfinite(lower).any() or np.isfinite(upper).any():
-        bounds = scipy.optimize.Bounds(lower, upper)
+        bounds = scipy.optimize.Bounds(lower / scale, upper / scale)
     scipy_constraints: Any = ()
     if constraints is not None:
-        value, jacobian = constraints
+        constraint_value, constraint_jacobian = constraints
+
+        def value(y: np.ndarray) -> np.ndarray:
+            return constraint_value(y * scale)
+
+        def jacobian(y: np.ndarray) -> np.ndarray:
+            return constraint_jacobian(y * scale) * scale[None, :]
+
         if method == "SLSQP":
             scipy_constraints = [{"type": "ineq", "fun": value, "jac": jacobian}]
         else:
@@ -57,7 +67,7 @@ def run_scipy(
         warnings.filterwarnings("ignore", message="delta_grad == 0.0", category=UserWarning)
         result = scipy.optimize.minimize(
             fun,
-            x0,
+            x0 / scale,
             jac=True,
             method=method,
             bounds=bounds,
@@ -67,8 +77,22 @@ def run_scipy(
             options={"maxiter": max_iterations},
         )
     return {
-        "x": np.asarray(result.x, dtype=np.float64),
+        "x": np.asarray(result.x, dtype=np.float64) * scale,
         "success": bool(result.success),
         "message": str(result.message),
         "stopped": result.status == 99 or "callback" in str(result.message).lower(),
     }
+
+
+def automatic_scale(x0: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """A typical size for each design parameter, rounded to a power of two.
+
+    Half the width of the box where both bounds are finite; otherwise |x0_i| (1 where x0_i is 0).
+    Optimizing y = x / scale balances the gradient's components, so that a quasi-Newton method's
+    first step, whose length is set by the gradient's norm, does not throw a small parameter
+    (a speed gain of 0.1 beside beacon positions of order 1) far out of its range.
+    """
+    width = np.where(np.isfinite(lower) & np.isfinite(upper), (upper - lower) / 2.0, np.nan)
+    size = np.where(np.isnan(width), np.abs(x0), width)
+    size = np.where(size > 0, size, 1.0)
+    return np.exp2(np.round(np.log2(size)))

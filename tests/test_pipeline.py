@@ -1,0 +1,105 @@
+import json
+
+import numpy as np
+import pytest
+
+from assay.cli import main
+from assay.pipeline import RunConfig, run
+
+SMALL = dict(case="toy", blocks=30, block_size=20, holdout=10, samples=64)
+
+
+@pytest.fixture(scope="module")
+def toy_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("toy-run")
+    summary = run(RunConfig(**SMALL), out)
+    return out, summary
+
+
+def test_run_writes_everything_a_user_reads(toy_run):
+    out, summary = toy_run
+    for name in [
+        "config.toml",
+        "design.json",
+        "history.csv",
+        "optimize.json",
+        "certificate-initial.json",
+        "certificate-optimized.json",
+        "summary.json",
+        "figures/certificate-cdf.png",
+    ]:
+        assert (out / name).is_file(), name
+    saved = json.loads((out / "summary.json").read_text())
+    for label in ("initial", "optimized"):
+        assert set(saved[label]) == {"mean", "variance", "bound"}
+    assert set(saved["timings"]) == {"compile", "optimize", "certify"}
+    assert saved["improvement"] == pytest.approx(
+        saved["initial"]["bound"] / saved["optimized"]["bound"]
+    )
+    assert saved["optimized"]["mean"] < saved["initial"]["mean"]
+    assert summary["metric"] == "cost"
+
+
+def test_config_round_trips_and_reproduces_a_run(toy_run, tmp_path):
+    out, summary = toy_run
+    config = RunConfig.from_toml(out)
+    assert config == RunConfig(**SMALL)
+    again = run(config, tmp_path)
+    assert again["optimized"]["bound"] == summary["optimized"]["bound"]
+    first = json.loads((out / "design.json").read_text())["flat"]
+    second = json.loads((tmp_path / "design.json").read_text())["flat"]
+    assert np.array_equal(first, second)
+
+
+def test_rerunning_a_finished_run_resumes_from_its_files(toy_run):
+    out, summary = toy_run
+    again = run(RunConfig.from_toml(out), out)
+    assert again["optimized"]["bound"] == summary["optimized"]["bound"]
+
+
+def test_unknown_setting_in_a_config_is_an_error(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text('case = "toy"\nsampels = 3\n')
+    with pytest.raises(ValueError, match="unknown setting"):
+        RunConfig.from_toml(path)
+
+
+def test_cli_run_with_config_prints_the_summary(toy_run, tmp_path, capsys):
+    out, _ = toy_run
+    status = main(["--quiet", "run", "--config", str(out / "config.toml"), "--out", str(tmp_path)])
+    printed = capsys.readouterr().out
+    assert status == 0
+    assert "97% bound on cost" in printed and "improvement" in printed
+
+
+def test_cli_run_needs_a_case_or_a_config(capsys):
+    assert main(["run"]) == 2
+    assert "--config" in capsys.readouterr().err
+
+
+def test_fit_gev_cli_json_matches_port_pirie(capsys):
+    from pathlib import Path
+
+    data = Path(__file__).parent / "data" / "portpirie.csv"
+    assert main(["fit-gev", str(data), "--column", "SeaLevel", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert set(record) == {"mu", "sigma", "xi", "se_mu", "se_sigma", "se_xi", "nll", "bound"}
+    assert record["mu"] == pytest.approx(3.87475, rel=1e-4)
+    assert record["nll"] == pytest.approx(-4.339058, abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("content", "column", "message"),
+    [
+        ("a\n1\n2\n", "a", "at least 10"),
+        ("a\n" + "1\n" * 12, "a", "constant"),
+        ("a\n" + "x\n" * 12, "a", "not numbers"),
+        ("a,b\n1,2\n", "c", "no column"),
+    ],
+)
+def test_fit_gev_cli_bad_files(tmp_path, capsys, content, column, message):
+    path = tmp_path / "maxima.csv"
+    path.write_text(content)
+    assert main(["fit-gev", str(path), "--column", column]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
