@@ -17,6 +17,10 @@ from assay.problem import DesignProblem
 
 CASES: dict[str, tuple[str, str]] = {
     "agv": ("assay.cases.agv", "beacon placement and gains for AGV navigation (paper case 1)"),
+    "manipulation": (
+        "assay.cases.manipulation",
+        "two-robot box pushing with a learned planner (paper case 2)",
+    ),
     "toy": ("assay.cases.toy", "one feedback gain for a noisy first-order system (seconds to run)"),
 }
 
