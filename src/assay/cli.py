@@ -143,10 +143,19 @@ def _run_config(args: argparse.Namespace):
 
 def command_run(args: argparse.Namespace) -> int:
     from assay.pipeline import run
+    from assay.progress import simulation_progress
 
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}")
-    summary = run(config, out)
+    try:
+        summary = run(config, out, progress=simulation_progress(args.quiet))
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; what was done is saved in {out}/. Resume with: "
+            f"assay run --config {out}/config.toml --out {out}",
+            file=sys.stderr,
+        )
+        return 130
     initial, optimized = summary["initial"], summary["optimized"]
     metric = summary["metric"]
     print(
@@ -201,7 +210,10 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.key(args.seed)
+    from assay.progress import SimulationProgress
+
     common = dict(
+        progress=None if args.quiet else SimulationProgress(kind),
         key=key,
         metric=args.metric,
         blocks=args.blocks,
@@ -213,11 +225,19 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         store=out / f"maxima-{kind}.npz",
         fit_key=jax.random.fold_in(key, 1),
     )
-    if kind == "sensitivity":
-        vary = [name.strip() for name in args.vary.split(",")] if args.vary else None
-        certificate = sensitivity(problem, design, vary=vary, **common)
-    else:
-        certificate = certify(problem, design, **common)
+    try:
+        if kind == "sensitivity":
+            vary = [name.strip() for name in args.vary.split(",")] if args.vary else None
+            certificate = sensitivity(problem, design, vary=vary, **common)
+        else:
+            certificate = certify(problem, design, **common)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; the finished blocks are saved in {out}/. Run the same command "
+            "again to resume.",
+            file=sys.stderr,
+        )
+        return 130
     path = certificate.save(out / f"certificate-{kind}.json")
     print(certificate.summary_table())
     print(certificate.statement)

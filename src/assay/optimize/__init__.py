@@ -157,12 +157,13 @@ def optimize(
         evaluator.iteration = len(history)
         evaluator.save()
         logger.info(
-            "iteration %d: objective %.6g (mean %.6g, variance %.6g), |gradient| %.3g",
+            "iteration %d: objective %.6g (mean %.6g, variance %.6g), |gradient| %.3g, %.1f s",
             record.iteration,
             record.objective,
             record.mean,
             record.variance,
             record.gradient_norm,
+            record.elapsed,
         )
         return bool(callback(record)) if callback is not None else False
 
