@@ -274,17 +274,24 @@ class DesignProblem:
         """
         function = self.metric(metric)
 
-        def one(phi: Exogenous) -> jax.Array:
-            value = jnp.asarray(function(self.simulate(design, phi)))
+        def one(pair: tuple[Design, Exogenous]) -> jax.Array:
+            value = jnp.asarray(function(self.simulate(*pair)))
             if value.shape != ():
                 raise ValueError(
                     f"metric {metric!r} must return a scalar, got an array of shape {value.shape}"
                 )
             return value
 
+        # Each simulation gets its own copy of the design: when the batch is sharded over
+        # devices, a shared design made the reverse pass reduce its gradient across devices at
+        # every time step (DESIGN.md, measured 4x slower); copies reduce once, at the end.
+        n = jax.tree_util.tree_leaves(phis)[0].shape[0]
+        designs = jax.tree_util.tree_map(
+            lambda leaf: jnp.broadcast_to(leaf, (n, *jnp.shape(leaf))), design
+        )
         if chunk_size is None:
-            return jax.vmap(one)(phis)
-        return jax.lax.map(one, phis, batch_size=int(chunk_size))
+            return jax.vmap(one)((designs, phis))
+        return jax.lax.map(one, (designs, phis), batch_size=int(chunk_size))
 
     def objective(
         self,

@@ -105,3 +105,33 @@ def test_bad_shapes_raise():
         ekf.update(state, lambda x: x, jnp.zeros(2), jnp.eye(2), angle_mask=[True])
     with pytest.raises(ValueError, match=r"Q must have shape \(2, 2\)"):
         ekf.predict(state, lambda x, u: x, jnp.zeros(1), jnp.eye(3))
+
+
+@pytest.mark.parametrize("wrap", [False, True])
+def test_independent_components_update_equals_the_joint_update(wrap):
+    # A nonlinear measurement (a heading and two squared ranges) with diagonal noise: folding
+    # the components in one at a time, linearized at the prior, is the joint update exactly.
+    beacons = jnp.array([[-1.0, 0.5], [0.3, -0.8]])
+
+    def h(x):
+        ranges = jnp.sum((x[None, :2] - beacons) ** 2, axis=1)
+        return jnp.concatenate([x[2:], ranges])
+
+    prior = ekf.init(
+        jnp.array([0.2, -0.1, 3.0]),
+        jnp.array([[0.3, 0.1, 0.0], [0.1, 0.2, 0.05], [0.0, 0.05, 0.4]]),
+    )
+    z = jnp.array([-3.1, 1.7, 0.9])
+    variances = jnp.array([0.1, 0.01, 0.02])
+    mask = jnp.array([True, False, False]) if wrap else None
+    joint = ekf.update(prior, h, z, jnp.diag(variances), angle_mask=mask)
+    folded = ekf.update_independent(prior, h, z, variances, angle_mask=mask)
+    np.testing.assert_allclose(folded.mean, joint.mean, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(folded.cov, joint.cov, rtol=1e-11, atol=1e-13)
+    assert np.all(np.linalg.eigvalsh(np.asarray(folded.cov)) > 0)
+
+
+def test_independent_update_checks_its_shapes():
+    prior = ekf.init(jnp.zeros(2), jnp.eye(2))
+    with pytest.raises(ValueError, match="same shape"):
+        ekf.update_independent(prior, lambda x: x, jnp.ones(2), jnp.ones(3))

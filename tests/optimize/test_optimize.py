@@ -261,3 +261,31 @@ def test_badly_scaled_problem_converges_either_way(key, scale):
 def test_unknown_scale_is_an_error(key):
     with pytest.raises(ValueError, match="scale"):
         assay.optimize(linear_noise_problem(), key=key, scale="unit")
+
+
+def test_two_host_devices_reach_the_same_design(tmp_path):
+    # The sample set is sharded over the devices; only the order of the final reductions
+    # differs from one device, so the designs agree to round-off (float64).
+    import subprocess
+    import sys
+
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import os, sys\n"
+        "os.environ['XLA_FLAGS'] = '--xla_force_host_platform_device_count=' + sys.argv[1]\n"
+        "import jax\n"
+        "jax.config.update('jax_enable_x64', True)\n"
+        "import assay\n"
+        "from assay.cases import load_problem\n"
+        "r = assay.optimize(load_problem('toy'), key=jax.random.key(0), samples=64)\n"
+        "print(len(jax.devices()), repr(float(r.design[0])), repr(r.objective))\n"
+    )
+    outputs = [
+        subprocess.run(
+            [sys.executable, str(script), devices], capture_output=True, text=True, check=True
+        ).stdout.split()
+        for devices in ("1", "2")
+    ]
+    assert [o[0] for o in outputs] == ["1", "2"]
+    np.testing.assert_allclose(float(outputs[1][1]), float(outputs[0][1]), rtol=1e-10)
+    np.testing.assert_allclose(float(outputs[1][2]), float(outputs[0][2]), rtol=1e-12)

@@ -278,8 +278,14 @@ def step(
     measured = carry.state if flags.measure_before_step else new_state
     z = measure(measured) + measurement_noise
     H = measurement_jacobian(theta, belief.mean, flags)
-    belief = ekf.update(
-        belief, measure, z, R, jacobian=H, angle_mask=_ANGLE_MASK if flags.wrap_angles else None
+    # R is diagonal: fold the three components in one at a time (no 3x3 inverse).
+    belief = ekf.update_independent(
+        belief,
+        measure,
+        z,
+        jnp.diagonal(R),
+        jacobian=H,
+        angle_mask=_ANGLE_MASK if flags.wrap_angles else None,
     )
     value, _ = _navigation(new_state[:2], flags.navigation_smoothing)
     out = (new_state, belief.mean, belief.cov, value, u)

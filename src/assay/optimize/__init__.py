@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from assay._sharding import shard_batch
 from assay._types import Key
 from assay.objective import GRADIENTS, make_value_and_grad
 from assay.optimize.evaluator import Evaluator, NonFiniteObjectiveError
@@ -113,9 +114,11 @@ def optimize(
     fixed = problem.sample_exogenous(key, samples)
     _check_cost_is_scalar(problem, fixed)
 
+    fixed = shard_batch(fixed)
+
     def phis_for_step(step: int) -> Any:
         if resample:
-            return problem.sample_exogenous(jax.random.fold_in(key, step), samples)
+            return shard_batch(problem.sample_exogenous(jax.random.fold_in(key, step), samples))
         return fixed
 
     settings = {
