@@ -376,6 +376,22 @@ def command_coverage(args: argparse.Namespace) -> int:
     return 0
 
 
+def command_report(args: argparse.Namespace) -> int:
+    from assay.report.html import write_report
+
+    print(f"wrote {write_report(args.run_dir)}")
+    return 0
+
+
+def command_new(args: argparse.Namespace) -> int:
+    from assay.new import write_problem_template
+
+    path = Path(args.name if args.name.endswith(".py") else f"{args.name}.py")
+    write_problem_template(path)
+    print(f"wrote {path}: edit it, then run `assay run {path}:make`")
+    return 0
+
+
 # --- the parser ----------------------------------------------------------------------------------
 
 
@@ -479,6 +495,14 @@ def build_parser() -> argparse.ArgumentParser:
     coverage.add_argument("--seed", type=int, default=0)
     coverage.add_argument("--out", help="write the study as JSON here")
     coverage.set_defaults(handler=command_coverage)
+
+    report = commands.add_parser("report", help="rebuild report.html of a run directory")
+    report.add_argument("run_dir")
+    report.set_defaults(handler=command_report)
+
+    new = commands.add_parser("new", help="write a commented problem file to start from")
+    new.add_argument("name", help="file name, e.g. my_robot (.py is added)")
+    new.set_defaults(handler=command_new)
     return parser
 
 

@@ -7,7 +7,6 @@ every run directory stores as `config.toml`, so a run can be reproduced from its
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import logging
 import time
 import tomllib
@@ -19,10 +18,11 @@ import jax
 import numpy as np
 
 from assay._io import atomic_write_bytes, atomic_write_json
-from assay.cases import CASES, load_problem
+from assay.cases import case_module, load_problem
 from assay.certify.certificate import Certificate, certify, sensitivity
 from assay.optimize import optimize
 from assay.problem import DesignProblem
+from assay.report.html import write_report
 from assay.runs import now, versions, write_optimization
 
 logger = logging.getLogger(__name__)
@@ -105,9 +105,7 @@ class RunConfig:
         return load_problem(self.case, **self.options)
 
     def _case_attribute(self, name: str, default: Any) -> Any:
-        if self.case not in CASES:
-            return default
-        return getattr(importlib.import_module(CASES[self.case][0]), name, default)
+        return getattr(case_module(self.case), name, default)
 
     def certified_metric(self) -> str:
         """The metric to certify: the configured one, or the case's own `CERTIFY_METRIC`."""
@@ -138,7 +136,8 @@ def run(
     """Optimize the design, certify the initial and the optimized one, and write a run directory.
 
     The directory gets `config.toml`, `design.json`, `history.csv`, `optimize.json`,
-    `certificate-initial.json`, `certificate-optimized.json`, `summary.json` and figures. Every
+    `certificate-initial.json`, `certificate-optimized.json`, `summary.json`, figures and
+    `report.html`. Every
     stage saves as it goes (the optimizer's checkpoint, the block maxima), so running again with
     the same directory resumes an interrupted run.
 
@@ -215,6 +214,7 @@ def run(
     summary = _summary(config, result, certificates, metric, certify_time)
     atomic_write_json(out / "summary.json", summary)
     write_figures(config, problem, {"initial": problem.design, "optimized": result.design}, out)
+    write_report(out)
     return summary
 
 
@@ -301,12 +301,10 @@ def write_figures(
         figures["sensitivity-cdf.png"] = plot_certificate_cdf(
             Certificate.load(out / "certificate-sensitivity.json")
         )
-    if config.case in CASES:
-        module = importlib.import_module(CASES[config.case][0])
-        hook = getattr(module, "figures", None)
-        if hook is not None:
-            key = jax.random.fold_in(jax.random.key(config.seed), _FIGURES)
-            figures.update(hook(problem, designs, key, **config.options))
+    hook = getattr(case_module(config.case), "figures", None)
+    if hook is not None:
+        key = jax.random.fold_in(jax.random.key(config.seed), _FIGURES)
+        figures.update(hook(problem, designs, key, **config.options))
     for name, figure in figures.items():
         path = folder / name
         figure.savefig(path, dpi=120, bbox_inches="tight")

@@ -118,3 +118,11 @@ def test_smoothed_gradient_is_continuous_where_the_nearest_obstacle_switches():
 def test_negative_smoothing_is_an_error():
     with pytest.raises(ValueError, match="smoothing"):
         navigation_value(jnp.zeros(2), CENTERS, RADIUS, smoothing=-1.0)
+
+
+@pytest.mark.parametrize("p", POINTS)
+def test_smoothed_gradient_in_closed_form_matches_autodiff(p):
+    position = jnp.array(p)
+    _, gradient = navigation_value_and_gradient(position, CENTERS, RADIUS, smoothing=0.01)
+    expected = jax.grad(navigation_value)(position, CENTERS, RADIUS, smoothing=0.01)
+    np.testing.assert_allclose(gradient, expected, rtol=1e-10, atol=1e-12)

@@ -89,12 +89,26 @@ def _nearest(
 
 def _smooth_clearance(
     position: Array, centers: Array, radius: ArrayLike, clearance_min: float, smoothing: float
-) -> Array:
+) -> tuple[Array, Array]:
+    """d_τ(p) and its gradient ∂d_τ/∂p, in closed form.
+
+    softmin_τ's gradient is the softmax-weighted sum of each clearance's gradient 2 (p - o_i),
+    and softplus's derivative is the logistic function.
+    """
     offsets = position[None, :] - centers
     radius = jnp.asarray(radius, dtype=position.dtype)
     raw = jnp.sum(offsets * offsets, axis=1) - radius * radius
-    nearest = -smoothing * jax.nn.logsumexp(-raw / smoothing)
-    return clearance_min + smoothing * jax.nn.softplus((nearest - clearance_min) / smoothing)
+    # One set of exponentials serves the softmin and its softmax weights; the shift by the
+    # smallest clearance (any constant would do) keeps them in range.
+    shift = jax.lax.stop_gradient(jnp.min(raw))
+    exponentials = jnp.exp((shift - raw) / smoothing)
+    total = jnp.sum(exponentials)
+    nearest = shift - smoothing * jnp.log(total)
+    weights = exponentials / total
+    nearest_gradient = 2.0 * jnp.sum(weights[:, None] * offsets, axis=0)
+    excess = (nearest - clearance_min) / smoothing
+    clearance = clearance_min + smoothing * jax.nn.softplus(excess)
+    return clearance, jax.nn.sigmoid(excess) * nearest_gradient
 
 
 def _check_smoothing(smoothing: float) -> None:
@@ -124,7 +138,7 @@ def navigation_value(
     goal = jnp.asarray(goal, dtype=position.dtype)
     centers = jnp.asarray(centers, dtype=position.dtype)
     if smoothing > 0:
-        clearance = _smooth_clearance(position, centers, radius, clearance_min, smoothing)
+        clearance, _ = _smooth_clearance(position, centers, radius, clearance_min, smoothing)
     else:
         clearance, _, _ = _nearest(position, centers, radius, clearance_min)
     to_goal = position - goal
@@ -141,8 +155,8 @@ def navigation_value_and_gradient(
     clearance_min: float = 0.005,
     smoothing: float = 0.0,
 ) -> tuple[Float[Array, ""], Float[Array, "2"]]:
-    """V(p) and its gradient ∇V(p): analytic for the exact V (zero barrier gradient where the
-    clip is active), by autodiff for the smoothed one.
+    """V(p) and its analytic gradient ∇V(p) (for the exact V, zero barrier gradient where the
+    clip is active).
 
     ∇V = 2 a (p - goal) - c / d^2 · 2 (p - o*) with o* the nearest obstacle.
 
@@ -154,21 +168,20 @@ def navigation_value_and_gradient(
         (2,)
     """
     _check_smoothing(smoothing)
-    if smoothing > 0:
-        return jax.value_and_grad(navigation_value)(
-            jnp.asarray(position),
-            centers,
-            radius,
-            goal,
-            attraction,
-            barrier,
-            clearance_min,
-            smoothing,
-        )
     position = jnp.asarray(position)
     goal = jnp.asarray(goal, dtype=position.dtype)
-    clearance, offset, clipped = _nearest(position, jnp.asarray(centers), radius, clearance_min)
     to_goal = position - goal
+    if smoothing > 0:
+        centers = jnp.asarray(centers, dtype=position.dtype)
+        clearance, clearance_gradient = _smooth_clearance(
+            position, centers, radius, clearance_min, smoothing
+        )
+        value = attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
+        gradient = 2.0 * attraction * to_goal - barrier / (clearance * clearance) * (
+            clearance_gradient
+        )
+        return value, gradient
+    clearance, offset, clipped = _nearest(position, jnp.asarray(centers), radius, clearance_min)
     value = attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
     barrier_slope = jnp.where(clipped, 0.0, -barrier / (clearance * clearance))
     gradient = 2.0 * attraction * to_goal + barrier_slope * 2.0 * offset

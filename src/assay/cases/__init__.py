@@ -11,6 +11,7 @@ import importlib.util
 import inspect
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from assay.problem import DesignProblem
@@ -50,6 +51,17 @@ def load_problem(spec: str, **options: Any) -> DesignProblem:
     return problem
 
 
+def case_module(spec: str) -> ModuleType:
+    """The module a spec's factory lives in: where a case keeps `CERTIFY_METRIC`,
+    `SENSITIVITY` and its `figures` hook, read by the run pipeline.
+
+    Example:
+        >>> case_module("agv").CERTIFY_METRIC
+        'max_estimation_error'
+    """
+    return sys.modules[_factory(spec).__module__]
+
+
 def _factory(spec: str) -> Any:
     if spec in CASES:
         return importlib.import_module(CASES[spec][0]).problem
@@ -63,6 +75,10 @@ def _factory(spec: str) -> Any:
     if not path.is_file():
         raise ValueError(f"problem file {path} does not exist")
     module_name = f"assay_user_problem_{abs(hash(path.resolve()))}"
+    if module_name in sys.modules:
+        factory = getattr(sys.modules[module_name], name, None)
+        if callable(factory):
+            return factory
     module_spec = importlib.util.spec_from_file_location(module_name, path)
     if module_spec is None or module_spec.loader is None:
         raise ValueError(f"cannot import {path} as a Python module")
