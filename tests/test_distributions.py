@@ -1,0 +1,31 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+
+from assay.distributions import SinglePrecisionNormal
+
+
+def test_draws_are_float32_with_the_right_moments():
+    draws = np.asarray(SinglePrecisionNormal(1.5, 0.2).sample(jax.random.key(0), (200_000,)))
+    assert draws.dtype == np.float32
+    # Standard errors: 0.2 / sqrt(n) = 4.5e-4 for the mean, 0.2^2 * sqrt(2 / n) = 1.3e-4 for
+    # the variance; 5 standard errors each.
+    assert abs(draws.mean() - 1.5) < 5 * 0.2 / np.sqrt(draws.size)
+    assert abs(draws.var() - 0.04) < 5 * 0.04 * np.sqrt(2 / draws.size)
+
+
+def test_expanded_events_keep_shape_and_density():
+    noise = SinglePrecisionNormal(jnp.zeros(3), jnp.array([0.1, 0.2, 0.3])).expand([4, 3])
+    sample = noise.to_event(2).sample(jax.random.key(1), (5,))
+    assert sample.shape == (5, 4, 3) and sample.dtype == jnp.float32
+    reference = dist.Normal(jnp.zeros(3), jnp.array([0.1, 0.2, 0.3])).expand([4, 3])
+    with jax.numpy_rank_promotion("allow"):  # numpyro's log_prob broadcasts by rank
+        np.testing.assert_allclose(noise.log_prob(sample), reference.log_prob(sample), rtol=1e-12)
+
+
+def test_it_is_a_numpyro_distribution_for_design_problems():
+    assert isinstance(SinglePrecisionNormal(0.0, 1.0), dist.Distribution)
+    with pytest.raises(ValueError):
+        SinglePrecisionNormal(0.0, -1.0, validate_args=True)
