@@ -1,76 +1,91 @@
-"""Timings of the AGV case: objective value and gradient, forward batches, compile time.
+"""The AGV case's speed targets, each beside a baseline measured in the same run.
 
-Each figure is the best of several calls after a warm-up (compilation) call, each call ended by
-`jax.block_until_ready`. Figures are for whatever devices JAX sees in this process (one CPU device
-unless XLA_FLAGS forces more).
+- value and gradient of the objective at N = 512 (target <= 15 ms), sharded over both cores as
+  `assay.optimize` runs it; baseline: the same on one device;
+- FD / AD time for one gradient;
+- the whole `assay run agv` optimization (paper variant), compilation included (target < 15 s),
+  and the compile time (target < 5 s);
+- block maxima of 1,000 x 1,000 simulations (target < 5 s on both cores); baseline: one device.
+
+One-device figures come from a child process, since the device count is fixed when JAX starts.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
-from collections.abc import Callable
-from typing import Any
 
 import jax
-import jax.numpy as jnp
 
+from assay._sharding import shard_batch
 from assay.cases import agv
+from assay.certify.sampling import block_maxima
+from assay.objective import make_value_and_grad
+from assay.optimize import optimize
+from benchmarks._timing import best_of, seconds
 
 SAMPLES = 512
-FORWARD_BATCH = 20_000
-REPEATS = 15
 
 
-def _best_ms(function: Callable[[], Any], repeats: int = REPEATS) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(function())
-        best = min(best, time.perf_counter() - start)
-    return 1e3 * best
-
-
-def _timed_ms(function: Callable[[], Any]) -> float:
-    start = time.perf_counter()
-    jax.block_until_ready(function())
-    return 1e3 * (time.perf_counter() - start)
-
-
-def _rows_for(dtype: Any, label: str) -> list[tuple[str, float, str]]:
+def _gradient_figures() -> dict[str, float]:
     problem = agv.problem("corrected")
+    phis = shard_batch(problem.sample_exogenous(jax.random.key(0), SAMPLES))
+    flat = problem.flatten(problem.design)
+    figures = {}
+    for gradient in ("ad", "fd"):
+        function = jax.jit(make_value_and_grad(problem, 0.1, gradient))
+        figures[f"compile_{gradient}"] = seconds(lambda f=function: f.lower(flat, phis).compile())
+        figures[gradient] = best_of(lambda f=function: f(flat, phis), repeats=10)
+    return figures
 
-    def cast(tree: Any) -> Any:
-        return jax.tree.map(lambda x: jnp.asarray(x, dtype), tree)
 
-    design = cast(problem.design)
-    phis = cast(problem.sample_exogenous(jax.random.key(0), SAMPLES))
-    value_and_grad = jax.jit(jax.value_and_grad(lambda d: problem.objective(d, phis, 0.1)))
-    forward = jax.jit(lambda d: problem.objective(d, phis, 0.1))
-    compile_ms = _timed_ms(lambda: value_and_grad(design))
-    _timed_ms(lambda: forward(design))
+def _maxima_seconds(blocks: int) -> float:
+    problem = agv.problem("corrected")
+    design = problem.design
+    key = jax.random.key(0)
+    block_maxima(problem, design, key=key, metric="max_estimation_error", blocks=4, block_size=1000)
+    started = time.perf_counter()
+    block_maxima(
+        problem, design, key=key, metric="max_estimation_error", blocks=blocks, block_size=1000
+    )
+    return time.perf_counter() - started
 
-    big = cast(problem.sample_exogenous(jax.random.key(1), FORWARD_BATCH))
-    metric = jax.jit(lambda d: jnp.max(problem.evaluate(d, big, "max_estimation_error")))
-    _timed_ms(lambda: metric(design))
-    big_ms = _best_ms(lambda: metric(design), repeats=3)
-    return [
-        (f"agv value+grad N={SAMPLES} ({label})", _best_ms(lambda: value_and_grad(design)), "ms"),
-        (f"agv forward N={SAMPLES} ({label})", _best_ms(lambda: forward(design)), "ms"),
-        (f"agv compile value+grad ({label})", compile_ms / 1e3, "s"),
-        (f"agv forward simulations/s ({label})", FORWARD_BATCH / (big_ms / 1e3), "sims/s"),
-    ]
+
+def _one_device_figures() -> dict[str, float]:
+    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    code = (
+        "import jax, json; jax.config.update('jax_enable_x64', True); "
+        "from benchmarks import bench_agv as b; "
+        "print(json.dumps({'devices': len(jax.devices()), 'ad': b._gradient_figures()['ad'], "
+        "'maxima': b._maxima_seconds(1000)}))"
+    )
+    output = subprocess.run(
+        [sys.executable, "-c", code], env=environment, capture_output=True, text=True, check=True
+    ).stdout
+    return json.loads(output.strip().splitlines()[-1])
 
 
 def rows() -> list[tuple[str, float, str]]:
-    """(figure, value, unit) for float32 and float64, measured on the corrected variant."""
-    x64 = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    try:
-        return _rows_for(jnp.float32, "float32") + _rows_for(jnp.float64, "float64")
-    finally:
-        jax.config.update("jax_enable_x64", x64)
-
-
-if __name__ == "__main__":
-    for name, value, unit in rows():
-        print(f"{name:45s} {value:12.2f} {unit}")
+    devices = len(jax.devices())
+    gradient = _gradient_figures()
+    problem = agv.problem("paper")
+    started = time.perf_counter()
+    result = optimize(problem, key=jax.random.fold_in(jax.random.key(0), 0), samples=SAMPLES)
+    optimization = time.perf_counter() - started
+    maxima = _maxima_seconds(1000)
+    single = _one_device_figures()
+    return [
+        (f"value+grad N=512, {devices} devices", gradient["ad"] * 1e3, "ms"),
+        ("value+grad N=512, 1 device (baseline)", single["ad"] * 1e3, "ms"),
+        ("value+grad speed-up from sharding", single["ad"] / gradient["ad"], "ratio"),
+        ("FD / AD time for one gradient", gradient["fd"] / gradient["ad"], "ratio"),
+        ("compile value+grad", gradient["compile_ad"], "s"),
+        ("optimization, paper variant, compile included", optimization, "s"),
+        ("optimization iterations / evaluations", result.iterations, f"/{result.evaluations}"),
+        (f"block maxima 1000 x 1000, {devices} devices", maxima, "s"),
+        ("block maxima 1000 x 1000, 1 device (baseline)", single["maxima"], "s"),
+        ("simulations per second, both cores", 1e6 / maxima, "sims/s"),
+    ]
