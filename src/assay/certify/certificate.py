@@ -35,6 +35,7 @@ from assay._types import Design, Key
 from assay.certify.gev import GEVFit, fit_gev
 from assay.certify.sampling import (
     BlockMaxima,
+    ProblemSpec,
     Progress,
     _typed_key,
     block_maxima,
@@ -326,10 +327,10 @@ def _check_level(name: str, value: Any) -> float:
 def _check_common(
     blocks: Any, holdout: Any, method: Any, content: Any, confidence: Any, executor: Any
 ) -> tuple[float, float]:
-    if executor is not None:
+    if executor is not None and not callable(getattr(executor, "run_blocks", None)):
         raise ValueError(
-            f"executor={executor!r} is not supported yet: certificates run in-process; "
-            "pass executor=None"
+            f"executor={executor!r} is not supported yet as a value: pass None, "
+            "assay.executors.LocalExecutor() or assay.executors.RayExecutor(address=...)"
         )
     if isinstance(blocks, bool) or int(blocks) != blocks or blocks < 10:
         raise ValueError(f"blocks must be an integer >= 10 to fit a GEV, got {blocks!r}")
@@ -509,6 +510,7 @@ def _certificate(
         "devices": sample.devices,
         "chunk_blocks": sample.chunk_blocks,
         "resumed_blocks": sample.resumed_blocks,
+        "executor": sample.executor,
         "versions": _versions(),
         "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "timings": timings,
@@ -560,6 +562,7 @@ def certify(
     fit_options: Mapping[str, Any] | None = None,
     chunk_blocks: int | None = None,
     executor: Any = None,
+    problem_spec: ProblemSpec | str | None = None,
 ) -> Certificate:
     """Certify the worst case of a metric of a design (the paper's Algorithm 1).
 
@@ -586,7 +589,11 @@ def certify(
         fit_key: key of the Bayesian fit; default `fold_in(key, 2**32 - 1)`.
         fit_options: further `fit_gev` arguments (`chains`, `warmup`, `draws`).
         chunk_blocks: blocks per jitted call (`None` chooses; the numbers do not depend on it).
-        executor: `None` runs in this process (the only choice for now).
+        executor: where the blocks run: `None` (this process), an
+            `assay.executors.LocalExecutor` or a `RayExecutor`; the certificate is the same
+            to the bit on the same platform (block `b` always uses `fold_in(key, b)`).
+        problem_spec: `(spec, options)` for `assay.cases.load_problem` that loads `problem`
+            (a case name or `"path/file.py:factory"`); a `RayExecutor`'s workers need it.
 
     Returns:
         The `Certificate`.
@@ -620,6 +627,8 @@ def certify(
         nonfinite=nonfinite,
         store=store,
         progress=progress,
+        executor=executor,
+        problem_spec=problem_spec,
     )
     return _certificate(
         sample,
@@ -656,6 +665,7 @@ def sensitivity(
     fit_options: Mapping[str, Any] | None = None,
     chunk_blocks: int | None = None,
     executor: Any = None,
+    problem_spec: ProblemSpec | str | None = None,
 ) -> Certificate:
     """Certify the sensitivity of a metric to some exogenous names (the paper's Algorithm 2).
 
@@ -667,7 +677,8 @@ def sensitivity(
     Args:
         problem, design, key, metric, blocks, block_size, holdout, method, content,
             confidence, nonfinite, store, progress, fit_key, fit_options, chunk_blocks,
-            executor: as in `certify` (`block_size` counts pairs, two simulations each).
+            executor, problem_spec: as in `certify` (`block_size` counts pairs, two
+            simulations each; `problem_spec` names the problem before `nominal` freezes).
         vary: the exogenous names that vary; `None` means every name the problem does not freeze.
         nominal: values for each name that is neither varied nor frozen in `problem`.
 
@@ -698,6 +709,8 @@ def sensitivity(
         nonfinite=nonfinite,
         store=store,
         progress=progress,
+        executor=executor,
+        problem_spec=problem_spec,
     )
     return _certificate(
         sample,

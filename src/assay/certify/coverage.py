@@ -165,6 +165,30 @@ def _clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]
     return lo, hi
 
 
+_TASKS_PER_DEVICE = 4
+"""Repetitions are split into this many tasks per executor device."""
+
+
+def _fit_bounds(
+    context: dict[str, Any],
+    item: tuple[np.ndarray, np.ndarray, tuple[str, tuple[str, ...], float, float, str]],
+) -> dict[str, list[float | None]]:
+    """Fit and bound each repetition's maxima (an executor task; `context` is unused)."""
+    maxima, key_data, (method, rules, content, confidence, key_impl) = item
+    bounds: dict[str, list[float | None]] = {rule: [] for rule in rules}
+    for rep in range(maxima.shape[0]):
+        rep_key = jax.random.wrap_key_data(key_data[rep], impl=key_impl)
+        fit = fit_gev(
+            maxima[rep],
+            method,  # type: ignore[arg-type]
+            key=jax.random.fold_in(rep_key, 1) if method == "bayes" else None,
+        )
+        for rule in rules:
+            bounds[rule].append(fit.bound(content, confidence, rule))  # type: ignore[arg-type]
+        logger.debug("coverage repetition %d of a task done", rep)
+    return bounds
+
+
 def coverage_study(
     parent: str | Parent,
     *,
@@ -176,6 +200,7 @@ def coverage_study(
     confidence: float = 0.97,
     method: str = "mle",
     rules: Sequence[Rule] = ("coherent", "paper", "order"),
+    executor: Any = None,
 ) -> CoverageResult:
     """Fraction of certificates whose bound holds, on a parent with known block maxima.
 
@@ -192,6 +217,9 @@ def coverage_study(
         confidence: nominal confidence, in (0, 1).
         method: ``"mle"`` or ``"bayes"`` (Bayes is slow: one NUTS run per repetition).
         rules: bound rules to evaluate.
+        executor: `None` fits every repetition here; an `assay.executors` executor (e.g.
+            `RayExecutor`) fits groups of repetitions as tasks. The maxima are drawn here, so
+            the result is identical on the same platform.
 
     Returns:
         A `CoverageResult`.
@@ -236,16 +264,24 @@ def coverage_study(
     maxima = parent.block_maxima(log_u, block_size)
     q_true = parent.block_max_quantile(content, block_size)
 
+    key_data = np.asarray(jax.random.key_data(keys))
+    key_impl = str(jax.random.key_impl(keys))
+    settings = (method, tuple(rules), content, confidence, key_impl)
     bounds: dict[str, list[float | None]] = {r: [] for r in rules}
-    for rep in range(repetitions):
-        fit = fit_gev(
-            maxima[rep],
-            method,  # type: ignore[arg-type]
-            key=jax.random.fold_in(keys[rep], 1) if method == "bayes" else None,
-        )
+    if executor is None:
+        parts = [_fit_bounds({}, (maxima, key_data, settings))]
+    else:
+        if not callable(getattr(executor, "map", None)):
+            raise ValueError(f"executor must be None or an assay executor, got {executor!r}")
+        size = -(-repetitions // (executor.devices * _TASKS_PER_DEVICE))
+        items = [
+            (maxima[first : first + size], key_data[first : first + size], settings)
+            for first in range(0, repetitions, size)
+        ]
+        parts = executor.map(_fit_bounds, items)
+    for part in parts:
         for rule in rules:
-            bounds[rule].append(fit.bound(content, confidence, rule))
-        logger.debug("coverage %s repetition %d done", parent.name, rep)
+            bounds[rule].extend(part[rule])
 
     out: dict[str, RuleCoverage] = {}
     for rule in rules:

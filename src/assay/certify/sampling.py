@@ -21,7 +21,7 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +32,10 @@ from jaxtyping import Float, Int
 from assay._types import Design, Key
 from assay.problem import DesignProblem
 
-__all__ = ["BlockMaxima", "block_maxima", "design_hash", "slope_maxima"]
+if TYPE_CHECKING:
+    from assay.executors import Executor
+
+__all__ = ["BlockJob", "BlockMaxima", "ProblemSpec", "block_maxima", "design_hash", "slope_maxima"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +70,7 @@ class BlockMaxima:
         chunk_blocks: blocks per jitted call.
         devices: devices the block axis was sharded over.
         resumed_blocks: blocks read from the store instead of simulated.
+        executor: where the blocks ran (`Executor.describe()`, e.g. `"local"`).
         timings: seconds: `"sampling"` (this call) and `"first_chunk"` (includes compilation).
     """
 
@@ -83,6 +87,7 @@ class BlockMaxima:
     chunk_blocks: int
     devices: int
     resumed_blocks: int = 0
+    executor: str = "local"
     timings: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
     @property
@@ -157,6 +162,60 @@ BlockValues = Callable[[Design, jax.Array], jax.Array]
 """`values(design, block_key) -> (block_size,)`: the samples of one block."""
 
 
+@dataclasses.dataclass(frozen=True)
+class BlockJob:
+    """What defines a block's samples, apart from the problem, design and key (picklable).
+
+    An executor's worker rebuilds the block function from this and a problem it loaded from
+    its spec, so the samples are computed by the same code wherever they run.
+
+    Attributes:
+        kind: `"worst-case"` (the metric) or `"sensitivity"` (slopes).
+        metric: the metric's name.
+        block_size: samples per block (pairs for slopes).
+        vary: the varied names (sensitivity only).
+        frozen: values at which `prepare` freezes the names that do not vary (sensitivity only).
+    """
+
+    kind: Literal["worst-case", "sensitivity"]
+    metric: str
+    block_size: int
+    vary: tuple[str, ...] | None = None
+    frozen: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def draws_per_sample(self) -> int:
+        """Simulations per sample: 1, or 2 for a slope's pair."""
+        return 2 if self.kind == "sensitivity" else 1
+
+    def prepare(self, problem: DesignProblem) -> DesignProblem:
+        """The problem the blocks simulate: `problem` with `frozen` frozen."""
+        return problem.freeze(**self.frozen) if self.frozen else problem
+
+    def values(self, problem: DesignProblem, inner: int | None) -> BlockValues:
+        """The samples of one block of the prepared `problem` (`inner`: in-block chunk size)."""
+        block_size, metric = self.block_size, self.metric
+        if self.kind == "worst-case":
+
+            def metric_values(design: Design, block_key: jax.Array) -> jax.Array:
+                phis = problem.sample_exogenous(block_key, block_size)
+                return problem.evaluate(design, phis, metric, chunk_size=inner)
+
+            return metric_values
+        names = self.vary or ()
+
+        def slope_values(design: Design, block_key: jax.Array) -> jax.Array:
+            phis = problem.sample_exogenous(block_key, 2 * block_size)
+            metrics = problem.evaluate(design, phis, metric, chunk_size=inner)
+            flat = jnp.concatenate(
+                [jnp.reshape(phis[name], (2 * block_size, -1)) for name in names], axis=1
+            )
+            distance = jnp.linalg.norm(flat[:block_size] - flat[block_size:], axis=1)
+            return jnp.abs(metrics[:block_size] - metrics[block_size:]) / distance
+
+        return slope_values
+
+
 def _nbytes(tree: Any) -> int:
     return sum(
         math.prod(leaf.shape) * np.dtype(leaf.dtype).itemsize
@@ -203,18 +262,74 @@ def _chunk_function(
         return maximum, jnp.sum(failed, dtype=jnp.int32)
 
     def chunk(design: Design, key: jax.Array, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return jax.vmap(one_block, in_axes=(None, None, 0))(design, key, indices)
+        # A loop over blocks, not a vmap: each block is then computed by the same compiled body
+        # whatever the chunk's length, so its bits do not depend on how blocks are grouped into
+        # chunks, devices or a remote executor's tasks (a vmap over blocks of a scan-based
+        # simulation differs in the last bit between batch sizes). The samples within a block
+        # are vmapped, which keeps the work vectorized.
+        return jax.lax.map(lambda index: one_block(design, key, index), indices)
 
     if devices == 1:
         jitted = jax.jit(chunk)
         return lambda design, key, indices: jitted(design, key, jnp.asarray(indices))
     mesh = jax.make_mesh((devices,), ("blocks",), axis_types=(AxisType.Auto,))
-    replicated = NamedSharding(mesh, PartitionSpec())
     sharded = NamedSharding(mesh, PartitionSpec("blocks"))
-    jitted = jax.jit(
-        chunk, in_shardings=(replicated, replicated, sharded), out_shardings=(sharded, sharded)
+    # Each device loops over its own blocks (shard_map: a scan cannot be split across devices
+    # by the partitioner). `check_vma=False` is needed for a scan inside shard_map (jax 0.10).
+    per_device = jax.shard_map(
+        chunk,
+        mesh=mesh,
+        in_specs=(PartitionSpec(), PartitionSpec(), PartitionSpec("blocks")),
+        out_specs=(PartitionSpec("blocks"), PartitionSpec("blocks")),
+        check_vma=False,
     )
+    jitted = jax.jit(per_device)
     return lambda design, key, indices: jitted(design, key, jax.device_put(indices, sharded))
+
+
+def _run_tasks(
+    values: BlockValues,
+    design: Design,
+    key: jax.Array,
+    tasks: Sequence[np.ndarray],
+    devices: int,
+    on_result: Callable[[int, Any, Any], Any],
+) -> None:
+    """Run tasks (equal-length arrays of block indices) in this process, one jitted call each."""
+    run_chunk = _chunk_function(values, len(tasks[0]), devices)
+    for task, indices in enumerate(tasks):
+        chunk_maxima, chunk_failures = run_chunk(design, key, indices)
+        on_result(task, np.asarray(chunk_maxima), np.asarray(chunk_failures))
+
+
+# --- problem specs ------------------------------------------------------------------------------
+
+ProblemSpec = tuple[str, Mapping[str, Any]]
+"""`(spec, options)` as `assay.cases.load_problem(spec, **options)` takes them: how a remote
+executor's workers load the problem (a problem object holds closures and is never shipped)."""
+
+
+def _check_problem_spec(problem_spec: Any) -> ProblemSpec | None:
+    """`None`, `"spec"` or `("spec", {options})`, normalized; a file spec's path made absolute."""
+    if problem_spec is None:
+        return None
+    if isinstance(problem_spec, str):
+        problem_spec = (problem_spec, {})
+    if (
+        not isinstance(problem_spec, tuple | list)
+        or len(problem_spec) != 2
+        or not isinstance(problem_spec[0], str)
+        or not isinstance(problem_spec[1], Mapping)
+    ):
+        raise ValueError(
+            "problem_spec must be a spec string or (spec, options), e.g. ('agv', {}) or "
+            f"('path/to/file.py:factory', {{'option': 1}}), got {problem_spec!r}"
+        )
+    spec, options = problem_spec
+    path, separator, name = spec.rpartition(":")
+    if separator and path.endswith(".py"):
+        spec = f"{Path(path).resolve()}:{name}"
+    return spec, dict(options)
 
 
 # --- the store ----------------------------------------------------------------------------------
@@ -284,12 +399,8 @@ def _run(
     problem: DesignProblem,
     design: Design,
     *,
-    kind: Literal["worst-case", "sensitivity"],
+    job: BlockJob,
     key: Any,
-    metric: str,
-    values_factory: Callable[[int | None], BlockValues],
-    draws_per_sample: int,
-    vary: tuple[str, ...] | None,
     identity_extra: Mapping[str, Any],
     blocks: int,
     block_size: int,
@@ -298,7 +409,10 @@ def _run(
     nonfinite: str,
     store: str | os.PathLike[str] | None,
     progress: Progress | None,
+    executor: Executor | None,
+    problem_spec: ProblemSpec | str | None,
 ) -> BlockMaxima:
+    kind, metric, draws_per_sample = job.kind, job.metric, job.draws_per_sample
     blocks = _check_count("blocks", blocks, 1)
     block_size = _check_count("block_size", block_size, 1)
     start = _check_count("start", start, 0)
@@ -312,11 +426,17 @@ def _run(
     _check_nonfinite(nonfinite)
     if progress is not None and not callable(progress):
         raise ValueError(f"progress must be a callable(done, total) or None, got {progress!r}")
+    if executor is not None and not callable(getattr(executor, "run_blocks", None)):
+        raise ValueError(
+            f"executor must be None or an assay executor (LocalExecutor, RayExecutor), "
+            f"got {executor!r}"
+        )
+    problem_spec = _check_problem_spec(problem_spec)
     problem.metric(metric)
     key = _typed_key(key)
     digest = design_hash(problem, design)
     key_data = _key_data(key)
-    devices = len(jax.devices())
+    devices = len(jax.devices()) if executor is None else executor.devices
     per_block = block_size * draws_per_sample
     end = start + blocks
 
@@ -357,31 +477,58 @@ def _run(
     planned, inner = _plan(
         problem, design, block_size, blocks, draws_per_sample, chunk_blocks, devices
     )
+    if done < blocks and executor is not None and chunk_blocks is None:
+        planned = executor.task_blocks(planned, blocks - done)
     if done < blocks:
-        run_chunk = _chunk_function(values_factory(inner), planned, devices)
-        while done < blocks:
-            tick = time.perf_counter()
-            count = min(planned, blocks - done)
-            indices = np.arange(start + done, start + done + planned, dtype=np.uint32)
-            indices[count:] = start + done  # padding: repeat a real block, discard its result
-            chunk_maxima, chunk_failures = run_chunk(design, key, indices)
-            maxima[done : done + count] = np.asarray(chunk_maxima, dtype=np.float64)[:count]
-            failures[done : done + count] = np.asarray(chunk_failures)[:count]
-            done += count
+        # Tasks of `planned` whole blocks each; the last one padded by repeating a real block,
+        # whose result is discarded. Results may arrive in any order (a remote executor); the
+        # store keeps the finished prefix, so a stopped run resumes at its first missing block.
+        offsets = list(range(done, blocks, planned))
+        tasks = []
+        for offset in offsets:
+            count = min(planned, blocks - offset)
+            indices = np.arange(start + offset, start + offset + planned, dtype=np.uint32)
+            indices[count:] = start + offset
+            tasks.append(indices)
+        finished = np.zeros(blocks, dtype=bool)
+        finished[:done] = True
+        state = {"prefix": done, "finished": done}
+
+        def on_result(task: int, chunk_maxima: Any, chunk_failures: Any) -> None:
+            nonlocal first_chunk
+            offset = offsets[task]
+            count = min(planned, blocks - offset)
+            maxima[offset : offset + count] = np.asarray(chunk_maxima, dtype=np.float64)[:count]
+            failures[offset : offset + count] = np.asarray(chunk_failures)[:count]
+            if not finished[offset]:
+                state["finished"] += count
+            finished[offset : offset + count] = True
             if first_chunk == 0.0:
-                first_chunk = time.perf_counter() - tick
-            if store_path is not None:
+                first_chunk = time.perf_counter() - began
+            prefix = state["prefix"]
+            while prefix < blocks and finished[prefix]:
+                prefix += 1
+            if store_path is not None and prefix > state["prefix"]:
                 before = start - store_start
                 _write_store(
                     store_path,
                     identity,
                     store_start,
-                    np.concatenate([store_maxima[:before], maxima[:done]]),
-                    np.concatenate([store_failures[:before], failures[:done]]),
+                    np.concatenate([store_maxima[:before], maxima[:prefix]]),
+                    np.concatenate([store_failures[:before], failures[:prefix]]),
                 )
-            logger.debug("blocks %d..%d done", start, start + done - 1)
+            state["prefix"] = prefix
+            logger.debug("blocks %d..%d done", start + offset, start + offset + count - 1)
             if progress is not None:
-                progress(done * per_block, blocks * per_block)
+                progress(state["finished"] * per_block, blocks * per_block)
+
+        if executor is None:
+            _run_tasks(job.values(problem, inner), design, key, tasks, devices, on_result)
+        else:
+            executor.run_blocks(problem, problem_spec, job, inner, design, key, tasks, on_result)
+        if state["prefix"] != blocks:
+            missing = [start + b for b in np.flatnonzero(~finished)[:10]]
+            raise RuntimeError(f"the executor returned without computing blocks {missing}")
     elapsed = time.perf_counter() - began
 
     result = BlockMaxima(
@@ -392,12 +539,13 @@ def _run(
         start=start,
         block_size=block_size,
         simulations=blocks * per_block,
-        vary=vary,
+        vary=job.vary,
         design_hash=digest,
         key_data=key_data,
         chunk_blocks=planned,
         devices=devices,
         resumed_blocks=resumed,
+        executor="local" if executor is None else executor.describe(),
         timings={"sampling": elapsed, "first_chunk": first_chunk},
     )
     if result.total_failures and nonfinite == "error":
@@ -428,6 +576,8 @@ def block_maxima(
     nonfinite: Literal["error", "inf"] = "error",
     store: str | os.PathLike[str] | None = None,
     progress: Progress | None = None,
+    executor: Executor | None = None,
+    problem_spec: ProblemSpec | str | None = None,
 ) -> BlockMaxima:
     """Maxima of `metric` over blocks of independent simulations (the paper's Algorithm 1).
 
@@ -454,6 +604,12 @@ def block_maxima(
             saved atomically after every chunk; a later call with the same store resumes at the
             first missing block. A store of another design, key, metric or block size is an error.
         progress: `progress(done_simulations, total_simulations)` called after each chunk.
+        executor: where the chunks run: `None` (this process, the block axis sharded over its
+            JAX devices), an `assay.executors.LocalExecutor` (the same) or a `RayExecutor`
+            (chunks as tasks on a Ray cluster's workers; identical maxima on the same platform).
+        problem_spec: `(spec, options)` naming `problem` for `assay.cases.load_problem`
+            (a case name or `"path/file.py:factory"`); needed by a `RayExecutor`, whose
+            workers load the problem themselves. It must load the same problem.
 
     Returns:
         The maxima, failures per block, and sizes, keys and timings.
@@ -473,22 +629,11 @@ def block_maxima(
         ((8,), 800)
     """
 
-    def factory(inner: int | None) -> BlockValues:
-        def values(design: Design, block_key: jax.Array) -> jax.Array:
-            phis = problem.sample_exogenous(block_key, block_size)
-            return problem.evaluate(design, phis, metric, chunk_size=inner)
-
-        return values
-
     return _run(
         problem,
         design,
-        kind="worst-case",
+        job=BlockJob("worst-case", metric, int(block_size)),
         key=key,
-        metric=metric,
-        values_factory=factory,
-        draws_per_sample=1,
-        vary=None,
         identity_extra={"frozen": _frozen_identity(problem.frozen)},
         blocks=blocks,
         block_size=block_size,
@@ -497,6 +642,8 @@ def block_maxima(
         nonfinite=nonfinite,
         store=store,
         progress=progress,
+        executor=executor,
+        problem_spec=problem_spec,
     )
 
 
@@ -568,6 +715,8 @@ def slope_maxima(
     nonfinite: Literal["error", "inf"] = "error",
     store: str | os.PathLike[str] | None = None,
     progress: Progress | None = None,
+    executor: Executor | None = None,
+    problem_spec: ProblemSpec | str | None = None,
 ) -> BlockMaxima:
     """Maxima of slopes |J(φ1) - J(φ2)| / ||φ1 - φ2|| over blocks (the paper's Algorithm 2).
 
@@ -583,8 +732,9 @@ def slope_maxima(
         metric: the J of the slope, `"cost"` or a name in `problem.metrics`.
         vary: the exogenous names that vary; `None` means every name the problem does not freeze.
         nominal: values for each name that is neither varied nor frozen in `problem`.
-        blocks, block_size, start, chunk_blocks, nonfinite, store, progress: as in
-            `block_maxima` (`progress` counts simulations: two per pair).
+        blocks, block_size, start, chunk_blocks, nonfinite, store, progress, executor,
+            problem_spec: as in `block_maxima` (`progress` counts simulations: two per pair;
+            `problem_spec` names the problem before `nominal` freezes names).
 
     Returns:
         The slope maxima with `kind="sensitivity"` and `vary` set.
@@ -598,29 +748,13 @@ def slope_maxima(
         True
     """
     names, frozen = _resolve_vary(problem, vary, nominal)
-    fixed = problem.freeze(**frozen) if frozen else problem
-
-    def factory(inner: int | None) -> BlockValues:
-        def values(design: Design, block_key: jax.Array) -> jax.Array:
-            phis = fixed.sample_exogenous(block_key, 2 * block_size)
-            metrics = fixed.evaluate(design, phis, metric, chunk_size=inner)
-            flat = jnp.concatenate(
-                [jnp.reshape(phis[name], (2 * block_size, -1)) for name in names], axis=1
-            )
-            distance = jnp.linalg.norm(flat[:block_size] - flat[block_size:], axis=1)
-            return jnp.abs(metrics[:block_size] - metrics[block_size:]) / distance
-
-        return values
-
+    job = BlockJob("sensitivity", metric, int(block_size), vary=names, frozen=frozen)
+    fixed = job.prepare(problem)
     return _run(
         fixed,
         design,
-        kind="sensitivity",
+        job=job,
         key=key,
-        metric=metric,
-        values_factory=factory,
-        draws_per_sample=2,
-        vary=names,
         identity_extra={"vary": list(names), "frozen": _frozen_identity(fixed.frozen)},
         blocks=blocks,
         block_size=block_size,
@@ -629,4 +763,6 @@ def slope_maxima(
         nonfinite=nonfinite,
         store=store,
         progress=progress,
+        executor=executor,
+        problem_spec=problem_spec,
     )
