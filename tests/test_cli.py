@@ -89,3 +89,27 @@ def test_bad_input_is_one_line_and_status_2(capsys, tmp_path, argv, message):
     assert message in err
     assert len(err.strip().splitlines()) == 1
     assert "Traceback" not in err
+
+
+def test_sweep_tabulates_one_optimization_per_seed(capsys, tmp_path):
+    out = tmp_path / "sweep.json"
+    status, printed, _ = run(
+        capsys, "--quiet", "sweep", "toy", "--seeds", "0..2", "--samples", "32", "--out", str(out)
+    )
+    assert status == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [row["seed"] for row in rows] == [0, 1, 2]
+    assert all(row["status"] == "converged" for row in rows)
+    assert "best: seed" in printed
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["sweep", "toy", "--seeds", "zero"], "--seeds takes"),
+        (["certify", "toy", "--address", "auto"], "--address needs --executor ray"),
+    ],
+)
+def test_sweep_and_executor_input_errors(capsys, argv, message):
+    status, _, err = run(capsys, *argv)
+    assert status == 2 and message in err

@@ -58,6 +58,31 @@ def table(rows: Sequence[Sequence[Any]], header: Sequence[str] | None = None) ->
 # --- commands ------------------------------------------------------------------------------------
 
 
+def _executor(args: argparse.Namespace):
+    """The executor the command line asks for: None (this process) or a Ray executor."""
+    choice = getattr(args, "executor", "local")
+    if choice == "local":
+        if getattr(args, "address", None):
+            raise UsageError("--address needs --executor ray")
+        return None
+    from assay.executors import RayExecutor
+
+    return RayExecutor(address=args.address)
+
+
+def _add_executor_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="where simulations run: this process (local) or a Ray cluster",
+    )
+    parser.add_argument(
+        "--address",
+        help="the Ray cluster (auto, or ray://host:port); default: a local instance for the run",
+    )
+
+
 def _problem_options(args: argparse.Namespace) -> dict[str, Any]:
     return {"variant": args.variant} if getattr(args, "variant", None) else {}
 
@@ -147,8 +172,15 @@ def command_run(args: argparse.Namespace) -> int:
 
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}")
+    executor = _executor(args)
     try:
-        summary = run(config, out, progress=simulation_progress(args.quiet))
+        if executor is None:
+            summary = run(config, out, progress=simulation_progress(args.quiet))
+        else:
+            with executor:
+                summary = run(
+                    config, out, progress=simulation_progress(args.quiet), executor=executor
+                )
     except KeyboardInterrupt:
         print(
             f"interrupted; what was done is saved in {out}/. Resume with: "
@@ -214,6 +246,8 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
 
     common = dict(
         progress=None if args.quiet else SimulationProgress(kind),
+        executor=_executor(args),
+        problem_spec=(args.case, _problem_options(args)),
         key=key,
         metric=args.metric,
         blocks=args.blocks,
@@ -341,6 +375,7 @@ def command_coverage(args: argparse.Namespace) -> int:
     if unknown:
         raise UsageError(f"unknown parent(s) {unknown}; choose from {sorted(PARENTS)}")
     rows, results = [], {}
+    executor = _executor(args)
     for index, parent in enumerate(parents):
         result = coverage_study(
             parent,
@@ -351,6 +386,7 @@ def command_coverage(args: argparse.Namespace) -> int:
             content=args.level,
             confidence=args.level,
             method=args.method,
+            executor=executor,
         )
         results[parent] = result.to_dict()
         for rule, row in result.rules.items():
@@ -372,6 +408,51 @@ def command_coverage(args: argparse.Namespace) -> int:
     )
     if args.out:
         atomic_write_json(Path(args.out), results)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        if ".." in text:
+            first, last = (int(part) for part in text.split(".."))
+            return list(range(first, last + 1))
+        return [int(part) for part in text.split(",")]
+    except ValueError:
+        raise UsageError(
+            f"--seeds takes a range like 0..9 or a list like 1,5,7, got {text!r}"
+        ) from None
+
+
+def command_sweep(args: argparse.Namespace) -> int:
+    from assay._io import atomic_write_json
+    from assay.sweep import sweep
+
+    seeds = _seeds(args.seeds)
+    executor = _executor(args)
+    result = sweep(
+        args.case,
+        _problem_options(args),
+        seeds,
+        executor=executor,
+        samples=args.samples,
+        variance_weight=args.variance_weight,
+        method=args.method,
+        gradient=args.gradient,
+        max_iterations=args.max_iterations,
+    )
+    print(
+        table(
+            [
+                (r.seed, r.objective, r.mean, r.variance, r.status, r.iterations, r.time)
+                for r in result.rows
+            ],
+            ("seed", "objective", "mean", "variance", "status", "iterations", "time (s)"),
+        )
+    )
+    print(f"best: seed {result.best.seed}; {len(seeds)} runs in {result.wall_time:.1f} s")
+    if args.out:
+        atomic_write_json(Path(args.out), {"rows": result.table(), "executor": result.executor})
         print(f"wrote {args.out}")
     return 0
 
@@ -455,6 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
         _add_sampling_options(sub)
         sub.add_argument("--fit", choices=("mle", "bayes"), default="mle")
         sub.add_argument("--metric", help="metric to certify (default: the case's choice)")
+        if name == "run":
+            _add_executor_options(sub)
         sub.add_argument("--out", help="run directory (default runs/CASE)")
         sub.set_defaults(handler=handler)
 
@@ -473,6 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--out", default=f"runs/{name}", help="output directory")
         if name == "sensitivity":
             sub.add_argument("--vary", help="comma-separated exogenous names (default: all)")
+        _add_executor_options(sub)
         sub.set_defaults(handler=handler)
 
     fit = commands.add_parser("fit-gev", help="fit a GEV to a column of maxima in a CSV file")
@@ -494,7 +578,16 @@ def build_parser() -> argparse.ArgumentParser:
     coverage.add_argument("--method", choices=("mle", "bayes"), default="mle")
     coverage.add_argument("--seed", type=int, default=0)
     coverage.add_argument("--out", help="write the study as JSON here")
+    _add_executor_options(coverage)
     coverage.set_defaults(handler=command_coverage)
+
+    sweep = commands.add_parser("sweep", help="optimize once per seed and tabulate the results")
+    _add_case(sweep)
+    _add_optimize_options(sweep)
+    sweep.add_argument("--seeds", default="0..9", help="a range 0..9 or a list 1,5,7")
+    sweep.add_argument("--out", help="write the table as JSON here")
+    _add_executor_options(sweep)
+    sweep.set_defaults(handler=command_sweep)
 
     report = commands.add_parser("report", help="rebuild report.html of a run directory")
     report.add_argument("run_dir")

@@ -132,6 +132,7 @@ def run(
     config: RunConfig,
     out: str | Path,
     progress: Callable[[str, int, int], None] | None = None,
+    executor: Any = None,
 ) -> dict[str, Any]:
     """Optimize the design, certify the initial and the optimized one, and write a run directory.
 
@@ -140,6 +141,9 @@ def run(
     `report.html`. Every
     stage saves as it goes (the optimizer's checkpoint, the block maxima), so running again with
     the same directory resumes an interrupted run.
+
+    `executor` (an `assay.executors` executor, None: this process) is where the
+    certification's blocks are simulated; the numbers do not depend on it.
 
     Returns:
         The summary: `initial` and `optimized` (mean, variance, bound), `improvement` (initial
@@ -186,6 +190,8 @@ def run(
             store=out / f"maxima-{label}.npz",
             fit_key=jax.random.fold_in(key, _FIT),
             progress=report,
+            executor=executor,
+            problem_spec=(config.case, config.options),
         )
         certificates[label].save(out / f"certificate-{label}.json")
     study = config.sensitivity_study()
@@ -207,6 +213,8 @@ def run(
             store=out / "maxima-sensitivity.npz",
             fit_key=jax.random.fold_in(key, _FIT),
             progress=_stage_progress(progress, "sensitivity"),
+            executor=executor,
+            problem_spec=(config.case, config.options),
         )
         certificates["sensitivity"].save(out / "certificate-sensitivity.json")
     certify_time = time.perf_counter() - started
