@@ -44,6 +44,7 @@ from assay.certify.sampling import (
     _frozen_identity,
     _run_tasks,
     design_hash,
+    local_chunk_function,
 )
 from assay.problem import DesignProblem
 
@@ -179,8 +180,13 @@ class LocalExecutor:
         tasks: Sequence[np.ndarray],
         on_result: Callable[[int, Any, Any], Any],
     ) -> None:
-        """Run the block tasks here; `problem_spec` is not needed (the problem is at hand)."""
-        _run_tasks(job.values(problem, inner), design, key, tasks, self.devices, on_result)
+        """Run the block tasks here; `problem_spec` is not needed (the problem is at hand).
+
+        The compiled chunk function is kept per problem (while the problem lives) and job, so
+        certifying a second design of the same problem, as `assay run` does, compiles nothing.
+        """
+        run_chunk = local_chunk_function(problem, job, inner, len(tasks[0]), self.devices)
+        _run_tasks(run_chunk, design, key, tasks, on_result)
 
     def map(
         self, function: TaskFunction, items: Sequence[Any], on_result: OnResult | None = None

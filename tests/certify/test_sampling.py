@@ -84,8 +84,14 @@ def test_chunks_compile_once(key):
     one_chunk = block_maxima(problem, DESIGN, key=key, blocks=3, block_size=8, chunk_blocks=3)
     assert len(traced) == 1
     four_chunks = block_maxima(problem, DESIGN, key=key, blocks=10, block_size=8, chunk_blocks=3)
-    assert len(traced) == 2  # four chunks, the last one padded, traced once
+    # Four chunks, the last one padded, and the compiled chunk of the first call is reused.
+    assert len(traced) == 1
     assert four_chunks.maxima[:3].tobytes() == one_chunk.maxima.tobytes()
+    other_design = block_maxima(
+        problem, DESIGN * 2.0, key=key, blocks=3, block_size=8, chunk_blocks=3
+    )
+    assert len(traced) == 1  # another design of the same problem compiles nothing
+    assert other_design.maxima.tobytes() != one_chunk.maxima.tobytes()
 
 
 def test_progress_reports_simulations_after_each_chunk(problem, key):
