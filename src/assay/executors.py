@@ -60,6 +60,9 @@ item; `context` is a dict that lives as long as the worker, for caching loaded p
 OnResult = Callable[[int, Any], Any]
 """`on_result(task_index, result)`, called in the calling process as each task finishes."""
 
+_WORKER_START_TIMEOUT_S = 300.0
+"""Seconds the workers may take to start (a worker imports JAX; a cluster may add nodes)."""
+
 _JAX_SETTINGS = ("jax_enable_x64", "jax_numpy_rank_promotion", "jax_default_prng_impl")
 """JAX settings the workers copy from the calling process, so they compute the same numbers."""
 
@@ -271,6 +274,7 @@ class _Session:
     owns_ray: bool
     temporary: str | None
     preexisting: set[int]
+    environment: dict[str, str]
 
 
 class RayExecutor:
@@ -381,6 +385,7 @@ class RayExecutor:
 
         owns_ray, temporary = False, None
         before = _descendants()
+        environment = dict(os.environ)
         if ray.is_initialized():
             if self.address is not None:
                 raise ValueError(
@@ -394,17 +399,23 @@ class RayExecutor:
             os.mkdir(home)
             # Every process of the instance inherits this environment: HOME keeps Ray's auth
             # token out of the user's home, and the cluster flag set to 0 makes each Ray process
-            # bind 127.0.0.1 only (measured with `ss -ltnp`, Ray 2.60 on Linux).
+            # bind 127.0.0.1 only (measured with psutil, Ray 2.60 on Linux). `ray.init` sets
+            # RAY_AUTH_MODE itself; it is restored too, so this process's environment is as it was.
             override = {"HOME": home, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
-            saved = {name: os.environ.get(name) for name in override}
+            saved = {name: os.environ.get(name) for name in (*override, "RAY_AUTH_MODE")}
             os.environ.update(override)
             # Ray reads that flag when it is imported; this process imported Ray already, so its
             # copy of the flag is set too (Ray's private constant; measured: without it the
-            # instance binds every interface even with the variable set).
+            # instance binds every interface even with the variable set, and setting only the
+            # constant without the variable leaves the workers on every interface).
             from ray._private import ray_constants
 
             cluster_flag = ray_constants.ENABLE_RAY_CLUSTER
             ray_constants.ENABLE_RAY_CLUSTER = False
+            # This process caches the auth token it last loaded: forgotten, so that Ray writes a
+            # fresh one into the temporary HOME (with a stale one, a second local instance in
+            # the same process never starts: its GCS finds no token and aborts).
+            _forget_auth_token()
             try:
                 with _quiet_fork():
                     ray.init(
@@ -429,15 +440,25 @@ class RayExecutor:
             with _quiet_fork():
                 ray.init(address=self.address, log_to_driver=False, logging_level=logging.WARNING)
             owns_ray = True
+        actors: list[Any] = []
         try:
             workers = self.num_workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
             actors = [self._new_actor() for _ in range(workers)]
-            pids = [int(pid) for pid in ray.get([actor.pid.remote() for actor in actors])]
+            started = [actor.pid.remote() for actor in actors]
+            pids = [int(pid) for pid in ray.get(started, timeout=_WORKER_START_TIMEOUT_S)]
+        except ray.exceptions.GetTimeoutError:
+            free = ray.available_resources().get("CPU", 0.0)
+            self._stop(_Session(actors, [], owns_ray, temporary, before, environment))
+            raise RuntimeError(
+                f"{workers} Ray workers (one CPU each) did not start within "
+                f"{_WORKER_START_TIMEOUT_S:g} s; the cluster has {free:g} CPUs free: pass a "
+                "smaller num_workers, or free the CPUs that other actors hold"
+            ) from None
         except BaseException:
-            self._stop(_Session([], [], owns_ray, temporary, before))
+            self._stop(_Session(actors, [], owns_ray, temporary, before, environment))
             raise
         logger.info("Ray executor: %d workers (%s)", workers, self.address or "local instance")
-        return _Session(actors, pids, owns_ray, temporary, before)
+        return _Session(actors, pids, owns_ray, temporary, before, environment)
 
     def _new_actor(self) -> Any:
         env = {"XLA_FLAGS": _worker_xla_flags(os.environ.get("XLA_FLAGS", ""))}
@@ -466,6 +487,8 @@ class RayExecutor:
         if session.owns_ray:
             with _quiet_fork():
                 ray.shutdown()
+            _forget_auth_token()
+            _restore_ray_environment(session.environment)
         _reap(started)
         if session.temporary is not None:
             shutil.rmtree(session.temporary, ignore_errors=True)
@@ -487,9 +510,13 @@ class RayExecutor:
         return f"ray ({self.devices} workers, {self.address or 'local'})"
 
     def worker_pids(self) -> list[int]:
-        """Process ids of the workers as they started (a restarted worker gets a new one)."""
+        """Process ids of the workers now (a worker that Ray restarted has a new one)."""
         if self._session is None:
             raise ValueError("the executor is not running: use it inside `with executor:`")
+        import ray
+
+        pids = ray.get([actor.pid.remote() for actor in self._session.actors])
+        self._session.pids = [int(pid) for pid in pids]
         return list(self._session.pids)
 
     def task_blocks(self, planned: int, remaining: int) -> int:
@@ -577,34 +604,50 @@ class RayExecutor:
         running: dict[Any, tuple[int, int]] = {}
         load = [0] * len(session.actors)
         attempts = [0] * count
-        while pending or running:
-            for worker in sorted(range(len(load)), key=load.__getitem__):
-                while pending and load[worker] < 2:
-                    task = pending.popleft()
-                    running[submit(session.actors[worker], task)] = (task, worker)
-                    load[worker] += 1
-            [ready], _ = ray.wait(list(running), num_returns=1)
-            task, worker = running.pop(ready)
-            load[worker] -= 1
-            try:
-                value = ray.get(ready)
-            except RayTaskError as error:
-                cause = getattr(error, "cause", None)
-                if isinstance(cause, ValueError):
-                    raise ValueError(str(cause)) from None
-                raise
-            except (RayActorError, ActorUnavailableError, WorkerCrashedError, ObjectLostError) as e:
-                attempts[task] += 1
-                if attempts[task] > self.max_retries:
-                    raise RuntimeError(
-                        f"task {task} failed on {attempts[task]} workers in a row; last: {e}"
-                    ) from e
-                logger.warning("task %d lost with its worker (%s); running it again", task, e)
-                if isinstance(e, ActorDiedError):
-                    session.actors[worker] = self._new_actor()
-                pending.appendleft(task)
-                continue
-            deliver(task, value)
+        try:
+            while pending or running:
+                for worker in sorted(range(len(load)), key=load.__getitem__):
+                    while pending and load[worker] < 2:
+                        task = pending.popleft()
+                        running[submit(session.actors[worker], task)] = (task, worker)
+                        load[worker] += 1
+                [ready], _ = ray.wait(list(running), num_returns=1)
+                task, worker = running.pop(ready)
+                load[worker] -= 1
+                try:
+                    value = ray.get(ready)
+                except RayTaskError as error:
+                    cause = getattr(error, "cause", None)
+                    if isinstance(cause, ValueError):
+                        raise ValueError(str(cause)) from None
+                    raise
+                except (
+                    RayActorError,
+                    ActorUnavailableError,
+                    WorkerCrashedError,
+                    ObjectLostError,
+                ) as error:
+                    attempts[task] += 1
+                    if attempts[task] > self.max_retries:
+                        raise RuntimeError(
+                            f"task {task} failed on {attempts[task]} workers in a row; "
+                            f"last: {error}"
+                        ) from error
+                    logger.warning(
+                        "task %d lost with its worker (%s); running it again", task, error
+                    )
+                    if isinstance(error, ActorDiedError):
+                        session.actors[worker] = self._new_actor()
+                    pending.appendleft(task)
+                    continue
+                deliver(task, value)
+        finally:
+            # Stopped early (an error, or a callback that raised): the tasks still queued on
+            # the workers are cancelled, so that the next run does not wait behind them (a
+            # running task finishes; its result is dropped).
+            for ref in running:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref)
 
 
 @contextlib.contextmanager
@@ -620,6 +663,31 @@ def _quiet_fork() -> Iterator[None]:
             "ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning
         )
         yield
+
+
+def _forget_auth_token() -> None:
+    """Drop the Ray auth token this process cached (Ray's private loader; see `_start`)."""
+    try:
+        # Compiled module: the stubs mypy sees do not list it.
+        from ray._raylet import AuthenticationTokenLoader  # type: ignore[attr-defined]
+    except ImportError:  # pragma: no cover - a Ray without token authentication
+        return
+    AuthenticationTokenLoader.instance().reset_cache()
+
+
+def _restore_ray_environment(before: Mapping[str, str]) -> None:
+    """Undo what `ray.init` wrote into this process's environment (`RAY_*`, `PYTHONBREAKPOINT`).
+
+    Ray leaves them set after `ray.shutdown()`; `PYTHONBREAKPOINT` would send a later
+    `breakpoint()` to Ray's remote debugger.
+    """
+
+    def ours(name: str) -> bool:
+        return name.startswith("RAY_") or name == "PYTHONBREAKPOINT"
+
+    for name in [name for name in os.environ if ours(name) and name not in before]:
+        del os.environ[name]
+    os.environ.update({name: value for name, value in before.items() if ours(name)})
 
 
 def _descendants() -> set[int]:
