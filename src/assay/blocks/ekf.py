@@ -98,6 +98,35 @@ def _check_square(name: str, matrix: Array, n: int) -> None:
         raise ValueError(f"{name} must have shape ({n}, {n}), got {matrix.shape}")
 
 
+def _linearize(
+    mean: Array,
+    h: Callable[[Array], Array],
+    z: Array,
+    jacobian: Callable[[Array], Array] | Array | None,
+    angle_mask: Bool[ArrayLike, " k"] | None,
+) -> tuple[Array, Array]:
+    """The measurement Jacobian at `mean` and the residual z - h(mean), angles wrapped."""
+    k, n = z.shape[0], mean.shape[0]
+    predicted = h(mean)
+    if predicted.shape != (k,):
+        raise ValueError(f"h must return a measurement of shape ({k},), got {predicted.shape}")
+    if jacobian is None:
+        H = jax.jacfwd(h)(mean)
+    elif callable(jacobian):
+        H = jacobian(mean)
+    else:
+        H = jnp.asarray(jacobian)
+    if H.shape != (k, n):
+        raise ValueError(f"the measurement Jacobian must have shape ({k}, {n}), got {H.shape}")
+    residual = z - predicted
+    if angle_mask is not None:
+        mask = jnp.asarray(angle_mask, dtype=bool)
+        if mask.shape != (k,):
+            raise ValueError(f"angle_mask must have shape ({k},), got {mask.shape}")
+        residual = jnp.where(mask, wrap_angle(residual), residual)
+    return H, residual
+
+
 def predict(
     state: EKFState,
     f: Callable[[Array, Array], Array],
@@ -173,23 +202,7 @@ def update(
     k = z.shape[0]
     R = jnp.asarray(R, dtype=cov.dtype)
     _check_square("R", R, k)
-    predicted = h(mean)
-    if predicted.shape != (k,):
-        raise ValueError(f"h must return a measurement of shape ({k},), got {predicted.shape}")
-    if jacobian is None:
-        H = jax.jacfwd(h)(mean)
-    elif callable(jacobian):
-        H = jacobian(mean)
-    else:
-        H = jnp.asarray(jacobian)
-    if H.shape != (k, n):
-        raise ValueError(f"the measurement Jacobian must have shape ({k}, {n}), got {H.shape}")
-    residual = z - predicted
-    if angle_mask is not None:
-        mask = jnp.asarray(angle_mask, dtype=bool)
-        if mask.shape != (k,):
-            raise ValueError(f"angle_mask must have shape ({k},), got {mask.shape}")
-        residual = jnp.where(mask, wrap_angle(residual), residual)
+    H, residual = _linearize(mean, h, z, jacobian, angle_mask)
     PHt = cov @ H.T
     S = _symmetric(H @ PHt + R)
     # K = P H^T S^-1, from S K^T = H P (S and P symmetric).
@@ -237,7 +250,6 @@ def update_independent(
         Array([0.5, 0.5], dtype=float64)
     """
     mean, cov = state.mean, state.cov
-    n = mean.shape[0]
     z = jnp.asarray(z, dtype=mean.dtype)
     variances = jnp.asarray(variances, dtype=cov.dtype)
     if z.ndim != 1 or variances.shape != z.shape:
@@ -246,23 +258,7 @@ def update_independent(
             f"{z.shape} and {variances.shape}"
         )
     k = z.shape[0]
-    predicted = h(mean)
-    if predicted.shape != (k,):
-        raise ValueError(f"h must return a measurement of shape ({k},), got {predicted.shape}")
-    if jacobian is None:
-        H = jax.jacfwd(h)(mean)
-    elif callable(jacobian):
-        H = jacobian(mean)
-    else:
-        H = jnp.asarray(jacobian)
-    if H.shape != (k, n):
-        raise ValueError(f"the measurement Jacobian must have shape ({k}, {n}), got {H.shape}")
-    residual = z - predicted
-    if angle_mask is not None:
-        mask = jnp.asarray(angle_mask, dtype=bool)
-        if mask.shape != (k,):
-            raise ValueError(f"angle_mask must have shape ({k},), got {mask.shape}")
-        residual = jnp.where(mask, wrap_angle(residual), residual)
+    H, residual = _linearize(mean, h, z, jacobian, angle_mask)
     posterior = mean
     for i in range(k):
         row = H[i]
