@@ -83,17 +83,20 @@ def test_bad_shapes_raise():
         navigation_value(jnp.zeros(3), CENTERS, RADIUS)
 
 
-def test_smoothed_value_approaches_the_exact_one():
-    # Away from obstacles the softmin's error is at most τ log m in the clearance, and the
-    # softplus clip vanishes exponentially, so V_τ -> V as τ -> 0.
-    p = jnp.array([-0.5, 0.3])
-    exact = navigation_value(p, CENTERS, RADIUS)
-    errors = [
-        abs(float(navigation_value(p, CENTERS, RADIUS, smoothing=tau) - exact))
-        for tau in (1e-1, 1e-2, 1e-3)
-    ]
-    assert errors[0] > errors[1] > errors[2]
-    assert errors[2] < 1e-3 * float(exact)
+def test_smoothed_value_is_exact_away_from_switches_and_close_near_them():
+    # The polynomial smooth minimum equals the minimum where clearances differ by more than τ,
+    # and lies at most τ/4 below it where they do not: V_τ >= V, with V_τ -> V as τ -> 0.
+    far = jnp.array([-0.5, 0.3])
+    assert float(navigation_value(far, CENTERS, RADIUS, smoothing=0.01)) == float(
+        navigation_value(far, CENTERS, RADIUS)
+    )
+    centers = jnp.array([[0.0, 0.5], [0.0, -0.5]])
+    between = jnp.array([0.3, 0.0])  # equidistant: the two clearances are equal
+    exact = float(navigation_value(between, centers, 0.2))
+    clearance = 0.3**2 + 0.5**2 - 0.2**2
+    for tau in (1e-1, 1e-2, 1e-3):
+        smooth = float(navigation_value(between, centers, 0.2, smoothing=tau))
+        assert exact <= smooth <= 2 * 0.3**2 + 0.05 / (clearance - tau / 4) + 1e-12
 
 
 def test_smoothed_gradient_is_continuous_where_the_nearest_obstacle_switches():

@@ -12,18 +12,17 @@ obstacles (argmin semantics: the first index of the minimum), which XLA fuses in
 `vmap` it was 8x faster than `jnp.argmin` with a one-hot or `take` selection. More obstacles use
 `jnp.argmin` and `take`.
 
-With `smoothing = τ > 0` both the minimum and the clip are replaced by smooth versions,
-    d_τ(p) = d_min + τ softplus((softmin_τ(|p - o_i|^2 - r^2) - d_min) / τ),
-    softmin_τ(x) = -τ log Σ_i exp(-x_i / τ),
-so V and ∇V are smooth: the controller that follows ∇V no longer jumps where the nearest
-obstacle changes or the clip engages, and simulated trajectories become differentiable functions
-of the design (an exact V makes single runs' costs jump, which stalls quasi-Newton line searches).
-softmin_τ lies within τ log m below the true minimum, so d_τ ≈ d where obstacles are far.
+With `smoothing = τ > 0` both the minimum and the clip are replaced by smooth versions: the
+obstacles' clearances are folded in one by one with the polynomial smooth minimum of width τ
+(equal to the minimum where two clearances differ by more than τ, at most τ/4 below it), and the
+clip at d_min is the same blend's smooth maximum. V and ∇V are then continuous (V is continuously
+differentiable): the controller that follows ∇V no longer jumps where the nearest obstacle
+changes or the clip engages, and simulated trajectories become differentiable functions of the
+design (an exact V makes single runs' costs jump, which stalls quasi-Newton line searches).
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float, Int
 
@@ -87,30 +86,45 @@ def _nearest(
     return jnp.where(clipped, clearance_min, raw), offset, clipped
 
 
+def _blend(a: Array, b: Array, width: float) -> tuple[Array, Array]:
+    """The polynomial smooth minimum of a and b, and its weight h = ∂/∂a (1 - h = ∂/∂b).
+
+    smin = h a + (1 - h) b - width h (1 - h), h = clip(1/2 + (b - a) / (2 width), 0, 1): equal
+    to min(a, b) where |a - b| >= width, below it by at most width / 4, and continuously
+    differentiable.
+    """
+    weight = jnp.clip(0.5 + (b - a) / (2.0 * width), 0.0, 1.0)
+    return weight * a + (1.0 - weight) * b - width * weight * (1.0 - weight), weight
+
+
 def _smooth_clearance(
     position: Array, centers: Array, radius: ArrayLike, clearance_min: float, smoothing: float
 ) -> tuple[Array, Array]:
-    """d_τ(p) and its gradient ∂d_τ/∂p, in closed form.
+    """d_τ(p) and its gradient ∂d_τ/∂p, by folding the obstacles in with a smooth minimum.
 
-    softmin_τ's gradient is the softmax-weighted sum of each clearance's gradient 2 (p - o_i),
-    and softplus's derivative is the logistic function. Vectorized over the obstacles, this ran
-    at 31 us per AGV simulation against 61 us for a polynomial smooth minimum folded over the
-    obstacles one by one (which was faster in isolation, but not inside the simulation's scan).
+    Each obstacle's clearance |p - o_i|^2 - r^2 has gradient 2 (p - o_i); the running minimum's
+    gradient is the blend of the two with the smooth minimum's weights. The clip at d_min is a
+    smooth maximum, -smin(-d, -d_min). Only multiplications and comparisons: no exponentials,
+    (a log-sum-exp softmin made smoothing cost 8x the exact function per evaluation).
     """
-    offsets = position[None, :] - centers
-    radius = jnp.asarray(radius, dtype=position.dtype)
-    raw = jnp.sum(offsets * offsets, axis=1) - radius * radius
-    # One set of exponentials serves the softmin and its softmax weights; the shift by the
-    # smallest clearance (any constant would do) keeps them in range.
-    shift = jax.lax.stop_gradient(jnp.min(raw))
-    exponentials = jnp.exp((shift - raw) / smoothing)
-    total = jnp.sum(exponentials)
-    nearest = shift - smoothing * jnp.log(total)
-    weights = exponentials / total
-    nearest_gradient = 2.0 * jnp.sum(weights[:, None] * offsets, axis=0)
-    excess = (nearest - clearance_min) / smoothing
-    clearance = clearance_min + smoothing * jax.nn.softplus(excess)
-    return clearance, jax.nn.sigmoid(excess) * nearest_gradient
+    # Scalar components rather than (m, 2) arrays: under vmap XLA fuses the whole fold into one
+    # loop (125 ns per evaluation with arrays, against 15 ns for the exact function).
+    x, y = position[0], position[1]
+    radius_squared = jnp.asarray(radius, dtype=position.dtype) ** 2
+
+    def clearance(i: int) -> tuple[Array, Array, Array]:
+        dx, dy = x - centers[i, 0], y - centers[i, 1]
+        return dx * dx + dy * dy - radius_squared, 2.0 * dx, 2.0 * dy
+
+    nearest, gx, gy = clearance(0)
+    for i in range(1, centers.shape[0]):
+        raw, rx, ry = clearance(i)
+        nearest, weight = _blend(nearest, raw, smoothing)
+        gx = weight * gx + (1.0 - weight) * rx
+        gy = weight * gy + (1.0 - weight) * ry
+    negated, weight = _blend(-nearest, jnp.asarray(-clearance_min, position.dtype), smoothing)
+    gradient = jnp.stack([gx, gy])
+    return -negated, weight * gradient
 
 
 def _check_smoothing(smoothing: float) -> None:
