@@ -103,3 +103,24 @@ def test_fit_gev_cli_bad_files(tmp_path, capsys, content, column, message):
     assert main(["fit-gev", str(path), "--column", column]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_ablation_re_solves_on_one_sample_set(tmp_path):
+    import jax
+
+    from assay.cases import load_problem
+    from assay.optimize import optimize
+    from assay.pipeline import ablate
+
+    config = RunConfig(case="toy", samples=64)
+    rows = ablate(config, tmp_path)
+    assert [(r["gradient"], r["variance_weight"]) for r in rows] == [
+        ("ad", 0.1),
+        ("fd", 0.1),
+        ("ad", 0.0),
+    ]
+    direct = optimize(load_problem("toy"), key=jax.random.fold_in(jax.random.key(0), 0), samples=64)
+    assert rows[0]["mean"] == direct.mean
+    # FD reaches the same optimum of this smooth problem to its truncation error.
+    assert rows[1]["mean"] == pytest.approx(direct.mean, rel=1e-6)
+    assert json.loads((tmp_path / "ablation.json").read_text())["rows"] == rows

@@ -217,7 +217,12 @@ def command_ablate(args: argparse.Namespace) -> int:
 
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}-ablation")
-    rows = ablate(config, out)
+    executor = _executor(args)
+    if executor is None:
+        rows = ablate(config, out)
+    else:
+        with executor:
+            rows = ablate(config, out, executor=executor)
     print(
         table(
             [
@@ -536,8 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_sampling_options(sub)
         sub.add_argument("--fit", choices=("mle", "bayes"), default="mle")
         sub.add_argument("--metric", help="metric to certify (default: the case's choice)")
-        if name == "run":
-            _add_executor_options(sub)
+        _add_executor_options(sub)
         sub.add_argument("--out", help="run directory (default runs/CASE)")
         sub.set_defaults(handler=handler)
 

@@ -321,45 +321,56 @@ def write_figures(
     return written
 
 
-def ablate(config: RunConfig, out: str | Path) -> list[dict[str, Any]]:
+def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dict[str, Any]]:
     """Re-solve with FD instead of AD, and with λ = 0 instead of λ, on the same sample set.
 
-    Returns one row per run (label, gradient, variance weight, mean, variance, wall time,
-    evaluations, iterations, status), and writes them to `ablation.json` in `out`.
+    The three optimizations are tasks of `executor` (None: one after another in this process).
+
+    Returns:
+        One row per run (label, gradient, variance weight, mean, variance, wall time,
+        evaluations, iterations, status), also written to `ablation.json` in `out`.
     """
+    from assay.executors import LocalExecutor
+    from assay.sweep import optimization_task
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    problem = config.problem()
-    key = jax.random.fold_in(jax.random.key(config.seed), _OPTIMIZE)
+    config.problem()  # a bad case or option fails here, before any task runs
     variants = [
         (f"AD, λ = {config.variance_weight:g}", "ad", config.variance_weight),
         (f"FD, λ = {config.variance_weight:g}", "fd", config.variance_weight),
         ("AD, λ = 0", "ad", 0.0),
     ]
-    rows = []
-    for label, gradient, weight in variants:
+    settings = {
+        "samples": config.samples,
+        "method": config.method,
+        "max_iterations": config.max_iterations,
+    }
+    items = [
+        (
+            config.case,
+            config.options,
+            config.seed,
+            {**settings, "gradient": g, "variance_weight": w},
+        )
+        for _, g, w in variants
+    ]
+    for label, _, _ in variants:
         logger.info("ablation: %s", label)
-        result = optimize(
-            problem,
-            key=key,
-            samples=config.samples,
-            variance_weight=weight,
-            method=config.method,
-            gradient=gradient,
-            max_iterations=config.max_iterations,
-        )
-        rows.append(
-            {
-                "run": label,
-                "gradient": gradient,
-                "variance_weight": weight,
-                "mean": result.mean,
-                "variance": result.variance,
-                "wall_time": result.run_time,
-                "evaluations": result.evaluations,
-                "iterations": result.iterations,
-                "status": result.status,
-            }
-        )
+    results = (executor or LocalExecutor()).map(optimization_task, items)
+    rows = [
+        {
+            "run": label,
+            "gradient": gradient,
+            "variance_weight": weight,
+            "mean": result.mean,
+            "variance": result.variance,
+            "wall_time": result.time,
+            "evaluations": result.evaluations,
+            "iterations": result.iterations,
+            "status": result.status,
+        }
+        for (label, gradient, weight), result in zip(variants, results, strict=True)
+    ]
     atomic_write_json(out / "ablation.json", {"config": config.to_toml(), "rows": rows})
     return rows

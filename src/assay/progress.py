@@ -35,7 +35,8 @@ class SimulationProgress:
 
     Args:
         stage: what is being sampled, e.g. "certify optimized".
-        stream: where a bar goes (stderr).
+        stream: where a bar goes: "stderr" (the process's standard error when the reporter is
+            made), a stream, or None (log lines only).
         interval: seconds between log lines when not on a terminal.
         clock: the time source (tests pass a fake one).
 
@@ -47,11 +48,15 @@ class SimulationProgress:
     def __init__(
         self,
         stage: str,
-        stream: TextIO | None = sys.stderr,
+        stream: TextIO | str | None = "stderr",
         interval: float = 10.0,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.stage = stage
+        if isinstance(stream, str):
+            if stream != "stderr":
+                raise ValueError(f'stream must be "stderr", a stream or None, got {stream!r}')
+            stream = sys.stderr
         self._stream = stream
         self._interval = interval
         self._clock = clock

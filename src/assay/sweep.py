@@ -125,8 +125,14 @@ def _flat(design: Design) -> list[float]:
     return [float(x) for leaf in leaves for x in np.asarray(leaf, dtype=np.float64).ravel()]
 
 
-def _one(context: dict[str, Any], item: tuple[str, Mapping[str, Any], int, Mapping[str, Any]]):
-    """One seed's optimization, on whichever worker runs it (a `TaskFunction`)."""
+def optimization_task(
+    context: dict[str, Any], item: tuple[str, Mapping[str, Any], int, Mapping[str, Any]]
+) -> SweepRow:
+    """One optimization `(spec, options, seed, optimize settings)` on whichever worker runs it.
+
+    A `TaskFunction` for an executor's `map`: sweeps run one per seed, ablations one per
+    setting. Seed s uses the key `fold_in(key(s), 0)`, the one `assay run` optimizes with.
+    """
     spec, options, seed, settings = item
     problem = load_cached(context, spec, options)
     began = time.perf_counter()
@@ -218,7 +224,7 @@ def sweep(
         if progress is not None:
             progress(done[0], len(items))
 
-    rows = executor.map(_one, items, report)
+    rows = executor.map(optimization_task, items, report)
     return SweepResult(
         spec=spec,
         options=options,
