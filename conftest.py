@@ -14,19 +14,36 @@ import pytest  # noqa: E402
 import assay  # noqa: E402
 
 
+def _toy_problem():
+    return assay.DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        cost=lambda trace: trace,
+    )
+
+
+@pytest.fixture(scope="session")
+def _doctest_certificate():
+    problem = _toy_problem()
+    return assay.certify(
+        problem, problem.design, key=jax.random.key(0), blocks=20, block_size=10, holdout=5
+    )
+
+
 @pytest.fixture(autouse=True)
-def _doctest_names(doctest_namespace):
-    """Names every docstring example may use: the libraries and a small `toy_problem`."""
+def _doctest_names(request, doctest_namespace, tmp_path):
+    """Names every docstring example may use: the libraries, a small `toy_problem`, a
+    `certificate` of it (made once, for examples that are items of doctest modules) and a
+    `tmp_path` to write files into."""
+    if isinstance(request.node, pytest.DoctestItem):
+        doctest_namespace["certificate"] = request.getfixturevalue("_doctest_certificate")
     doctest_namespace.update(
+        tmp_path=tmp_path,
         assay=assay,
         jax=jax,
         jnp=jnp,
         np=np,
         dist=dist,
-        toy_problem=assay.DesignProblem(
-            jnp.array([1.0]),
-            exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
-            simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
-            cost=lambda trace: trace,
-        ),
+        toy_problem=_toy_problem(),
     )

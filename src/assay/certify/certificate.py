@@ -186,7 +186,9 @@ class Certificate:
         """Write the certificate as JSON, atomically (a temporary file, then `os.replace`).
 
         Example:
-            >>> certificate.save(tmp_path / "certificate.json")  # doctest: +SKIP
+            >>> path = certificate.save(tmp_path / "certificate.json")
+            >>> Certificate.load(path).bound == certificate.bound
+            True
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

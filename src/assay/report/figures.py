@@ -99,8 +99,8 @@ def plot_certificate_cdf(certificate: Certificate, ax: Axes | None = None) -> Fi
         The figure holding the axes.
 
     Example:
-        >>> figure = plot_certificate_cdf(certificate)  # doctest: +SKIP
-        >>> figure.savefig("certificate_cdf.png")  # doctest: +SKIP
+        >>> figure = plot_certificate_cdf(certificate)
+        >>> figure.savefig(tmp_path / "certificate_cdf.png")
     """
     _check_certificate(certificate)
     figure, ax = _axes(ax)
@@ -155,7 +155,7 @@ def plot_certificate_histogram(certificate: Certificate, ax: Axes | None = None)
         The figure holding the axes.
 
     Example:
-        >>> plot_certificate_histogram(certificate).savefig("maxima.png")  # doctest: +SKIP
+        >>> plot_certificate_histogram(certificate).savefig(tmp_path / "maxima.png")
     """
     _check_certificate(certificate)
     figure, ax = _axes(ax)
@@ -185,7 +185,9 @@ def plot_cdf_comparison(certificates: Mapping[str, Certificate], ax: Axes | None
         The figure holding the axes.
 
     Example:
-        >>> plot_cdf_comparison({"initial": first, "optimized": second})  # doctest: +SKIP
+        >>> figure = plot_cdf_comparison({"initial": certificate, "optimized": certificate})
+        >>> len(figure.axes)
+        1
     """
     if not isinstance(certificates, Mapping) or not certificates:
         raise ValueError(
