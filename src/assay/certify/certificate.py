@@ -609,7 +609,7 @@ def certify(
         ...     cost=lambda trace: trace,
         ... )
         >>> certificate = certify(
-        ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), blocks=100, block_size=100,
+        ...     problem, jnp.array([1.0]), key=jax.random.key(0), blocks=100, block_size=100,
         ...     holdout=50,
         ... )
         >>> certificate.statement.startswith("With 97% confidence")
