@@ -113,3 +113,13 @@ def test_sweep_tabulates_one_optimization_per_seed(capsys, tmp_path):
 def test_sweep_and_executor_input_errors(capsys, argv, message):
     status, _, err = run(capsys, *argv)
     assert status == 2 and message in err
+
+
+def test_sensitivity_command_writes_a_certificate(capsys, tmp_path):
+    sizes = ["--blocks", "20", "--block-size", "10", "--holdout", "5", "--out", str(tmp_path)]
+    status, printed, _ = run(capsys, "--quiet", "sensitivity", "toy", *sizes)
+    assert status == 0 and "slope" in printed
+    saved = json.loads((tmp_path / "certificate-sensitivity.json").read_text())
+    assert saved["kind"] == "sensitivity"
+    status, _, err = run(capsys, "sensitivity", "toy", "--vary", "noise", *sizes)
+    assert status == 2 and "nominal values are needed" in err

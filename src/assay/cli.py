@@ -266,8 +266,17 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     )
     try:
         if kind == "sensitivity":
+            from assay.cases import case_module
+
+            study = getattr(case_module(args.case), "SENSITIVITY", None) or {}
             vary = [name.strip() for name in args.vary.split(",")] if args.vary else None
-            certificate = sensitivity(problem, design, vary=vary, **common)
+            certificate = sensitivity(
+                problem,
+                design,
+                vary=vary if vary is not None else study.get("vary"),
+                nominal=study.get("nominal"),
+                **common,
+            )
         else:
             certificate = certify(problem, design, **common)
     except KeyboardInterrupt:
@@ -559,7 +568,11 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--seed", type=int, default=0)
         sub.add_argument("--out", default=f"runs/{name}", help="output directory")
         if name == "sensitivity":
-            sub.add_argument("--vary", help="comma-separated exogenous names (default: all)")
+            sub.add_argument(
+                "--vary",
+                help="comma-separated exogenous names (default: the case's SENSITIVITY study, "
+                "else all); the others are held at the case's nominal values",
+            )
         _add_executor_options(sub)
         sub.set_defaults(handler=handler)
 
