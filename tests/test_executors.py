@@ -151,14 +151,15 @@ def test_a_killed_worker_changes_nothing(ray_executor, toy, tmp_path):
 def test_a_stopped_run_resumes_from_its_store(ray_executor, toy, tmp_path):
     key = jax.random.key(12)
     local = block_maxima(toy, toy.design, key=key, blocks=30, block_size=20)
-    calls = []
+    store = tmp_path / "maxima.npz"
 
     def stop(done, total):
-        calls.append(done)
-        if len(calls) == 3:
+        # Ray returns tasks in any order and the store keeps the contiguous prefix of finished
+        # blocks, so stop as soon as some prefix has been saved (not after a fixed number of
+        # results, which under load could all lie past a block still running).
+        if store.exists():
             raise KeyboardInterrupt
 
-    store = tmp_path / "maxima.npz"
     run = dict(
         key=key,
         blocks=30,
