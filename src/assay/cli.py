@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import logging
 import os
 import sys
@@ -17,15 +18,30 @@ class UsageError(ValueError):
     """Bad input on the command line: reported in one line, exit status 2."""
 
 
+_NO_LIBRARY_REDUCTIONS = "--xla_cpu_experimental_ynn_fusion_type="
+"""Keep XLA:CPU from handing small reductions to YNNPACK (jaxlib 0.10): under `vmap` each
+`jnp.sum` over a 3-vector became a library call outside the fused loops, and 1,000,000 AGV
+simulations ran 1.3x slower in float64 and 2.5x slower in float32 with it. Added only for the
+jaxlib versions this was measured on, since XLA stops at a flag it does not know."""
+_NO_LIBRARY_REDUCTIONS_JAXLIB = ("0.10.",)
+
+
 def _configure_jax() -> None:
     """Use every core as a JAX host device and float64 numerics, before JAX starts a backend.
 
-    Set `XLA_FLAGS` yourself to override the device count.
+    Set `XLA_FLAGS` yourself to override the device count; a `XLA_FLAGS` that names
+    `xla_cpu_experimental_ynn_fusion_type` keeps its own choice of library fusions.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         count = os.cpu_count() or 1
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+        flags = f"{flags} --xla_force_host_platform_device_count={count}"
+    jaxlib = importlib.metadata.version("jaxlib")
+    if "xla_cpu_experimental_ynn_fusion_type" not in flags and jaxlib.startswith(
+        _NO_LIBRARY_REDUCTIONS_JAXLIB
+    ):
+        flags = f"{flags} {_NO_LIBRARY_REDUCTIONS}"
+    os.environ["XLA_FLAGS"] = flags.strip()
     import jax
 
     jax.config.update("jax_enable_x64", True)

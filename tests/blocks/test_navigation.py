@@ -129,3 +129,28 @@ def test_smoothed_gradient_in_closed_form_matches_autodiff(p):
     _, gradient = navigation_value_and_gradient(position, CENTERS, RADIUS, smoothing=0.01)
     expected = jax.grad(navigation_value)(position, CENTERS, RADIUS, smoothing=0.01)
     np.testing.assert_allclose(gradient, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_smoothed_value_depends_only_on_the_two_nearest_obstacles():
+    # The blend of the two smallest clearances: obstacles beyond the second-nearest change
+    # nothing, in any order, and the second-nearest does.
+    position = jnp.array([-1.3, 0.05])
+    order = np.argsort(np.sum((np.asarray(CENTERS) - np.asarray(position)) ** 2, axis=1))
+    two = CENTERS[order[:2]]
+    expected = navigation_value_and_gradient(position, two, RADIUS, smoothing=0.5)
+    for centers in (CENTERS, CENTERS[order[::-1]]):
+        got = navigation_value_and_gradient(position, centers, RADIUS, smoothing=0.5)
+        np.testing.assert_allclose(got[0], expected[0], rtol=1e-14)
+        np.testing.assert_allclose(got[1], expected[1], rtol=1e-14)
+    nearest_only = navigation_value(position, CENTERS[order[:1]], RADIUS, smoothing=0.5)
+    assert float(nearest_only) != float(expected[0])
+
+
+def test_smoothed_function_with_one_obstacle_is_the_smoothly_clipped_barrier():
+    centers = jnp.array([[0.0, 0.5]])
+    position = jnp.array([0.2, 0.1])
+    value, gradient = navigation_value_and_gradient(position, centers, 0.2, smoothing=0.01)
+    assert float(value) == pytest.approx(float(navigation_value(position, centers, 0.2)))
+    np.testing.assert_allclose(
+        gradient, jax.grad(navigation_value)(position, centers, 0.2, smoothing=0.01), rtol=1e-12
+    )

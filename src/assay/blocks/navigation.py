@@ -12,17 +12,19 @@ obstacles (argmin semantics: the first index of the minimum), which XLA fuses in
 `vmap` it was 8x faster than `jnp.argmin` with a one-hot or `take` selection. More obstacles use
 `jnp.argmin` and `take`.
 
-With `smoothing = τ > 0` both the minimum and the clip are replaced by smooth versions: the
-obstacles' clearances are folded in one by one with the polynomial smooth minimum of width τ
-(equal to the minimum where two clearances differ by more than τ, at most τ/4 below it), and the
-clip at d_min is the same blend's smooth maximum. V and ∇V are then continuous (V is continuously
-differentiable): the controller that follows ∇V no longer jumps where the nearest obstacle
-changes or the clip engages, and simulated trajectories become differentiable functions of the
-design (an exact V makes single runs' costs jump, which stalls quasi-Newton line searches).
+With `smoothing = τ > 0` both the minimum and the clip are replaced by smooth versions: the two
+smallest clearances are blended with the polynomial smooth minimum of width τ (equal to the
+minimum where they differ by more than τ, at most τ/4 below it), and the clip at d_min is the
+same blend's smooth maximum. V is then continuous, and continuously differentiable except where
+three clearances lie within τ of each other: the controller that follows ∇V no longer jumps
+where the nearest obstacle changes or the clip engages, and simulated trajectories become
+differentiable functions of the design (an exact V makes single runs' costs jump, which stalls
+quasi-Newton line searches).
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float, Int
 
@@ -35,6 +37,12 @@ __all__ = [
 
 
 _UNROLLED_MAX = 32
+
+
+def _squared_norm(v: Array) -> Array:
+    """|v|^2 of a 2-vector as v0^2 + v1^2: a `jnp.sum` here became a YNNPACK reduction of its
+    own under `vmap` on XLA:CPU, outside the fused elementwise loop."""
+    return v[0] * v[0] + v[1] * v[1]
 
 
 def nearest_obstacle(
@@ -81,7 +89,7 @@ def _nearest(
     _, center = nearest_obstacle(position, centers)
     offset = position - center
     radius = jnp.asarray(radius, dtype=position.dtype)
-    raw = jnp.sum(offset * offset) - radius * radius
+    raw = _squared_norm(offset) - radius * radius
     clipped = raw <= clearance_min
     return jnp.where(clipped, clearance_min, raw), offset, clipped
 
@@ -100,30 +108,56 @@ def _blend(a: Array, b: Array, width: float) -> tuple[Array, Array]:
 def _smooth_clearance(
     position: Array, centers: Array, radius: ArrayLike, clearance_min: float, smoothing: float
 ) -> tuple[Array, Array]:
-    """d_τ(p) and its gradient ∂d_τ/∂p, by folding the obstacles in with a smooth minimum.
+    """d_τ(p) and its gradient ∂d_τ/∂p: the smooth minimum of the two smallest clearances.
 
-    Each obstacle's clearance |p - o_i|^2 - r^2 has gradient 2 (p - o_i); the running minimum's
-    gradient is the blend of the two with the smooth minimum's weights. The clip at d_min is a
-    smooth maximum, -smin(-d, -d_min). Only multiplications and comparisons: no exponentials,
-    (a log-sum-exp softmin made smoothing cost 8x the exact function per evaluation).
+    One pass over the obstacles keeps the nearest and the second-nearest (strict comparisons,
+    as in `nearest_obstacle`); their clearances |p - o|^2 - r^2 are blended with the polynomial
+    smooth minimum and the clip at d_min is the same blend's smooth maximum, -smin(-d, -d_min).
+    Blending the two smallest is continuous because the two smallest values are, and equals a
+    blend of all obstacles wherever at most two clearances lie within τ of each other. Only
+    multiplications and comparisons: a fold of the blend over every obstacle cost 2.6x the exact
+    function, a log-sum-exp softmin 8x.
     """
-    # Scalar components rather than (m, 2) arrays: under vmap XLA fuses the whole fold into one
-    # loop (125 ns per evaluation with arrays, against 15 ns for the exact function).
-    x, y = position[0], position[1]
-    radius_squared = jnp.asarray(radius, dtype=position.dtype) ** 2
+    # Pick the two centres from values without gradient and recompute the clearances from them,
+    # so that the backward pass runs through two obstacles, not through the selection chain
+    # (selecting the offsets themselves made value and gradient 2.8x slower). Scalar components
+    # rather than (m, 2) arrays: under vmap XLA fuses the pass into one loop.
+    x, y = jax.lax.stop_gradient(position[0]), jax.lax.stop_gradient(position[1])
 
-    def clearance(i: int) -> tuple[Array, Array, Array]:
+    def squared(i: int) -> Array:
         dx, dy = x - centers[i, 0], y - centers[i, 1]
-        return dx * dx + dy * dy - radius_squared, 2.0 * dx, 2.0 * dy
+        return dx * dx + dy * dy
 
-    nearest, gx, gy = clearance(0)
-    for i in range(1, centers.shape[0]):
-        raw, rx, ry = clearance(i)
-        nearest, weight = _blend(nearest, raw, smoothing)
-        gx = weight * gx + (1.0 - weight) * rx
-        gy = weight * gy + (1.0 - weight) * ry
+    best, bx, by = squared(0), centers[0, 0], centers[0, 1]
+    if centers.shape[0] == 1:
+        second, sx, sy = best, bx, by
+    else:
+        second, sx, sy = squared(1), centers[1, 0], centers[1, 1]
+        swap = second < best
+        best, second = jnp.where(swap, second, best), jnp.where(swap, best, second)
+        bx, sx = jnp.where(swap, sx, bx), jnp.where(swap, bx, sx)
+        by, sy = jnp.where(swap, sy, by), jnp.where(swap, by, sy)
+    for i in range(2, centers.shape[0]):
+        distance = squared(i)
+        first = distance < best
+        runner_up = distance < second
+        second = jnp.where(first, best, jnp.where(runner_up, distance, second))
+        sx = jnp.where(first, bx, jnp.where(runner_up, centers[i, 0], sx))
+        sy = jnp.where(first, by, jnp.where(runner_up, centers[i, 1], sy))
+        best = jnp.where(first, distance, best)
+        bx = jnp.where(first, centers[i, 0], bx)
+        by = jnp.where(first, centers[i, 1], by)
+    radius_squared = jnp.asarray(radius, dtype=position.dtype) ** 2
+    to_nearest = position - jnp.stack([bx, by])
+    to_second = position - jnp.stack([sx, sy])
+    nearest = _squared_norm(to_nearest) - radius_squared
+    if centers.shape[0] > 1:
+        runner_up_clearance = _squared_norm(to_second) - radius_squared
+        nearest, weight = _blend(nearest, runner_up_clearance, smoothing)
+        gradient = 2.0 * (weight * to_nearest + (1.0 - weight) * to_second)
+    else:
+        gradient = 2.0 * to_nearest
     negated, weight = _blend(-nearest, jnp.asarray(-clearance_min, position.dtype), smoothing)
-    gradient = jnp.stack([gx, gy])
     return -negated, weight * gradient
 
 
@@ -158,7 +192,7 @@ def navigation_value(
     else:
         clearance, _, _ = _nearest(position, centers, radius, clearance_min)
     to_goal = position - goal
-    return attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
+    return attraction * _squared_norm(to_goal) + barrier / clearance
 
 
 def navigation_value_and_gradient(
@@ -192,13 +226,13 @@ def navigation_value_and_gradient(
         clearance, clearance_gradient = _smooth_clearance(
             position, centers, radius, clearance_min, smoothing
         )
-        value = attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
+        value = attraction * _squared_norm(to_goal) + barrier / clearance
         gradient = 2.0 * attraction * to_goal - barrier / (clearance * clearance) * (
             clearance_gradient
         )
         return value, gradient
     clearance, offset, clipped = _nearest(position, jnp.asarray(centers), radius, clearance_min)
-    value = attraction * jnp.sum(to_goal * to_goal) + barrier / clearance
+    value = attraction * _squared_norm(to_goal) + barrier / clearance
     barrier_slope = jnp.where(clipped, 0.0, -barrier / (clearance * clearance))
     gradient = 2.0 * attraction * to_goal + barrier_slope * 2.0 * offset
     return value, gradient
