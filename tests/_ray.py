@@ -159,8 +159,12 @@ def _child() -> dict[str, Any]:
         before = descendants()
         seen: dict[str, Any] = {}
 
-        def look(*_: Any, seen: dict[str, Any] = seen, before: set[int] = before) -> None:
-            if not seen:
+        def look(
+            done: int, *_: Any, seen: dict[str, Any] = seen, before: set[int] = before
+        ) -> None:
+            # `done`: simulations done, or a map result's index; sampling first reports 0 before
+            # any task runs, so look at the second report of either kind.
+            if not seen and done > 0:
                 started = descendants() - before
                 seen["started"] = sorted(started)
                 seen["listening"] = listening(started | {os.getpid()})

@@ -119,7 +119,7 @@ def test_a_killed_worker_changes_nothing(ray_executor, toy, tmp_path):
     killed = []
 
     def kill_a_worker(done, total):
-        if not killed:
+        if not killed and done > 0:
             os.kill(before[0], signal.SIGKILL)
             killed.append(before[0])
 

@@ -42,7 +42,7 @@ class SimulationProgress:
 
     Example:
         >>> report = SimulationProgress("certify", stream=None)
-        >>> report(500, 1000); report(1000, 1000)
+        >>> report(0, 1000); report(500, 1000); report(1000, 1000)
     """
 
     def __init__(
@@ -60,15 +60,21 @@ class SimulationProgress:
         self._stream = stream
         self._interval = interval
         self._clock = clock
-        self._started = clock()
+        self._start: tuple[float, int] | None = None
         self._last_line = -float("inf")
         self._bar: Any = None
         self._terminal = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
 
     def line(self, done: int, total: int) -> str:
-        """The status line: simulations done, rate and time left."""
-        elapsed = self._clock() - self._started
-        rate = done / elapsed if elapsed > 0 else 0.0
+        """The status line: simulations done, rate and time left.
+
+        The rate counts from the first report (sampling reports once before its first chunk),
+        so simulations resumed from a store or done before this reporter existed do not count.
+        """
+        now = self._clock()
+        started, done_before = self._start if self._start is not None else (now, done)
+        elapsed = now - started
+        rate = (done - done_before) / elapsed if elapsed > 0 else 0.0
         left = (total - done) / rate if rate > 0 else float("inf")
         remaining = _duration(left) if left != float("inf") else "unknown"
         return (
@@ -81,6 +87,10 @@ class SimulationProgress:
             self._draw(done, total)
             return
         now = self._clock()
+        if self._start is None:
+            self._start = (now, done)
+            if done < total:
+                return
         if done >= total or now - self._last_line >= self._interval:
             self._last_line = now
             logger.info("%s", self.line(done, total))
@@ -90,7 +100,12 @@ class SimulationProgress:
 
         if self._bar is None:
             self._bar = tqdm(
-                total=total, desc=self.stage, unit="sim", unit_scale=True, file=self._stream
+                total=total,
+                initial=done,
+                desc=self.stage,
+                unit="sim",
+                unit_scale=True,
+                file=self._stream,
             )
         self._bar.update(done - self._bar.n)
         if done >= total:

@@ -94,7 +94,7 @@ def test_chunks_compile_once(key):
     assert other_design.maxima.tobytes() != one_chunk.maxima.tobytes()
 
 
-def test_progress_reports_simulations_after_each_chunk(problem, key):
+def test_progress_reports_the_start_and_simulations_after_each_chunk(problem, key):
     calls = []
     block_maxima(
         problem,
@@ -105,7 +105,7 @@ def test_progress_reports_simulations_after_each_chunk(problem, key):
         chunk_blocks=3,
         progress=lambda done, total: calls.append((done, total)),
     )
-    assert calls == [(30, 70), (60, 70), (70, 70)]
+    assert calls == [(0, 70), (30, 70), (60, 70), (70, 70)]
 
 
 def test_resume_equals_an_uninterrupted_run(problem, key, tmp_path):
@@ -115,7 +115,8 @@ def test_resume_equals_an_uninterrupted_run(problem, key, tmp_path):
         pass
 
     def stop(done, total):
-        raise StopError
+        if done > 0:
+            raise StopError
 
     store = tmp_path / "maxima.npz"
     with pytest.raises(StopError):

@@ -41,7 +41,8 @@ __all__ = ["BlockJob", "BlockMaxima", "ProblemSpec", "block_maxima", "design_has
 logger = logging.getLogger(__name__)
 
 Progress = Callable[[int, int], Any]
-"""`progress(done_simulations, total_simulations)`, called after each chunk."""
+"""`progress(done_simulations, total_simulations)`, called once before the first chunk (with the
+simulations read from a store, or 0) and after each chunk."""
 
 _TRACE_BUDGET_BYTES = 256 * 2**20
 """Memory allowed for the traces (and draws) of one chunk of simulations."""
@@ -541,6 +542,8 @@ def _run(
             if progress is not None:
                 progress(state["finished"] * per_block, blocks * per_block)
 
+        if progress is not None:
+            progress(done * per_block, blocks * per_block)
         if executor is None:
             run_chunk = local_chunk_function(problem, job, inner, len(tasks[0]), devices)
             _run_tasks(run_chunk, design, key, tasks, on_result)
@@ -623,7 +626,8 @@ def block_maxima(
         store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima are
             saved atomically after every chunk; a later call with the same store resumes at the
             first missing block. A store of another design, key, metric or block size is an error.
-        progress: `progress(done_simulations, total_simulations)` called after each chunk.
+        progress: `progress(done_simulations, total_simulations)`, called before the first chunk
+            and after each chunk.
         executor: where the chunks run: `None` (this process, the block axis sharded over its
             JAX devices), an `assay.executors.LocalExecutor` (the same) or a `RayExecutor`
             (chunks as tasks on a Ray cluster's workers; identical maxima on the same platform).
