@@ -50,6 +50,49 @@ def test_freeze_returns_a_new_problem_with_fixed_values(key):
     assert not np.all(phis["b"] == phis["b"][:1])
 
 
+def test_freezing_keeps_the_draws_of_the_other_names(key):
+    problem = make()
+    assert np.array_equal(
+        problem.sample_exogenous(key, 4)["b"], problem.freeze(a=0.0).sample_exogenous(key, 4)["b"]
+    )
+
+
+def shared_sampler(key, n):
+    # "b" takes the quantile of "a"'s normal draw in every component: a dependent pair.
+    a = jax.random.normal(key, (n,))
+    return {"a": a, "b": jnp.broadcast_to(jax.scipy.stats.norm.cdf(a)[:, None], (n, 3))}
+
+
+def test_a_sampler_draws_the_names_jointly_and_frozen_names_stay_frozen(key):
+    problem = make(sampler=shared_sampler)
+    phis = problem.sample_exogenous(key, 6)
+    np.testing.assert_allclose(phis["b"][:, 1], jax.scipy.stats.norm.cdf(phis["a"]), rtol=1e-12)
+    frozen = problem.freeze(b=[0.1, 0.2, 0.3]).sample_exogenous(key, 6)
+    np.testing.assert_array_equal(frozen["b"], np.tile([0.1, 0.2, 0.3], (6, 1)))
+    np.testing.assert_array_equal(frozen["a"], phis["a"])
+
+
+@pytest.mark.parametrize(
+    ("sampler", "match"),
+    [
+        (lambda key, n: {"a": jnp.zeros(n)}, r"every exogenous name \['a', 'b'\], got \['a'\]"),
+        (
+            lambda key, n: {"a": jnp.zeros(n), "b": jnp.zeros(n)},
+            r"'b' with shape \(6,\), expected \(6, 3\)",
+        ),
+        (lambda key, n: [1, 2], "got list"),
+    ],
+)
+def test_a_sampler_with_missing_names_or_wrong_shapes_is_an_error(key, sampler, match):
+    with pytest.raises(ValueError, match=match):
+        make(sampler=sampler).sample_exogenous(key, 6)
+
+
+def test_a_sampler_that_is_not_a_function_is_an_error():
+    with pytest.raises(ValueError, match="sampler must be a function"):
+        make(sampler=3)
+
+
 def test_objective_is_mean_plus_weighted_unbiased_variance(key):
     problem = make()
     phis = problem.sample_exogenous(key, 64)

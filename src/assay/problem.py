@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
 import jax
@@ -15,7 +15,7 @@ from jax.flatten_util import ravel_pytree
 from assay._types import Constraints, Cost, Design, Exogenous, Key, Metrics, Simulator, Trace
 from assay.objective import objective_terms
 
-__all__ = ["DesignProblem"]
+__all__ = ["DesignProblem", "independent_draws"]
 
 
 def _leaf_bounds(bound: Any, design: Design, fill: float, name: str) -> list[np.ndarray]:
@@ -45,6 +45,31 @@ def _leaf_bounds(bound: Any, design: Design, fill: float, name: str) -> list[np.
         if np.isnan(result[-1]).any():
             raise ValueError(f"{name} contains NaN; use -inf/inf or None for no bound")
     return result
+
+
+def independent_draws(
+    exogenous: Mapping[str, dist.Distribution], key: Key, n: int, skip: Collection[str] = ()
+) -> Exogenous:
+    """`n` independent draws of every name, the i-th name in sorted order from `fold_in(key, i)`.
+
+    This is how `DesignProblem.sample_exogenous` draws without a `sampler` (skipping the frozen
+    names, which keeps the others' draws as they were); a sampler that makes some names
+    dependent can start from it, so that the other names keep their draws.
+
+    Example:
+        >>> import numpyro.distributions as dist
+        >>> independent_draws({"a": dist.Normal(0.0, 1.0)}, jax.random.key(0), 3)["a"].shape
+        (3,)
+    """
+    draws = {}
+    for index, name in enumerate(sorted(exogenous)):
+        if name in skip:
+            continue
+        # numpyro broadcasts parameters against the sample shape by rank promotion; allow it
+        # here so that strict user settings do not reject ordinary draws.
+        with jax.numpy_rank_promotion("allow"):
+            draws[name] = exogenous[name].sample(jax.random.fold_in(key, index), (n,))
+    return draws
 
 
 def _check_design(design: Design) -> None:
@@ -79,6 +104,10 @@ class DesignProblem:
         metrics: further scalar functions of the trace to certify; `cost` is always one.
         frozen: exogenous names fixed at given values (see `freeze`).
         name: a label used in reports.
+        sampler: `sampler(key, n) -> phis`, drawing `n` sets of every exogenous name jointly,
+            for parameters that are not independent (e.g. several names sharing one random
+            variate). Each name's distribution still gives its shape and its marginal law.
+            `None` (the default) draws every name independently from its distribution.
 
     Example:
         >>> import jax.numpy as jnp, numpyro.distributions as dist
@@ -102,6 +131,7 @@ class DesignProblem:
     metrics: Metrics | None = None
     frozen: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     name: str = "problem"
+    sampler: Callable[[Key, int], Exogenous] | None = None
 
     def __post_init__(self) -> None:
         _check_design(self.design)
@@ -119,6 +149,10 @@ class DesignProblem:
         for label, function in [("simulate", self.simulate), ("cost", self.cost)]:
             if not callable(function):
                 raise ValueError(f"{label} must be a function, got {type(function).__name__}")
+        if self.sampler is not None and not callable(self.sampler):
+            raise ValueError(
+                f"sampler must be a function (key, n) -> phis or None, got {self.sampler!r}"
+            )
         if self.constraints is not None and not callable(self.constraints):
             raise ValueError("constraints must be a function theta -> vector or None")
         for metric, function in (self.metrics or {}).items():
@@ -197,28 +231,46 @@ class DesignProblem:
     def sample_exogenous(self, key: Key, n: int) -> Exogenous:
         """Draw `n` independent exogenous parameter sets.
 
-        Each name draws from its own key (`fold_in(key, i)` for the i-th name in sorted order),
-        so adding a name to a problem does not change the draws of the others. Frozen names are
-        broadcast to the batch.
+        Without a `sampler`, each name draws from its own key (`fold_in(key, i)` for the i-th
+        name in sorted order), so adding a name to a problem does not change the draws of the
+        others. With one, `sampler(key, n)` draws them all. Frozen names are broadcast to the
+        batch in either case.
 
         Returns:
             A dict from each exogenous name to an array with a leading batch axis of length `n`.
         """
         if int(n) != n or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
-        phis = {}
-        for index, name in enumerate(sorted(self.exogenous)):
+        n = int(n)
+        if self.sampler is None:
+            phis = independent_draws(self.exogenous, key, n, skip=set(self.frozen))
+        else:
+            phis = self._joint_draws(self.sampler, key, n)
+        for name, value in self.frozen.items():
             distribution = self.exogenous[name]
-            shape = (int(n), *distribution.batch_shape, *distribution.event_shape)
-            if name in self.frozen:
-                value = jnp.asarray(self.frozen[name], dtype=jnp.result_type(float))
-                phis[name] = jnp.broadcast_to(value, shape)
-            else:
-                # numpyro broadcasts parameters against the sample shape by rank promotion;
-                # allow it here so that strict user settings do not reject ordinary draws.
-                with jax.numpy_rank_promotion("allow"):
-                    phis[name] = distribution.sample(jax.random.fold_in(key, index), (int(n),))
-        return phis
+            shape = (n, *distribution.batch_shape, *distribution.event_shape)
+            value = jnp.asarray(value, dtype=jnp.result_type(float))
+            phis[name] = jnp.broadcast_to(value, shape)
+        return {name: phis[name] for name in sorted(self.exogenous)}
+
+    def _joint_draws(self, sampler: Callable[[Key, int], Exogenous], key: Key, n: int) -> Exogenous:
+        """`sampler(key, n)`, checked to give every name with its distribution's shape."""
+        with jax.numpy_rank_promotion("allow"):
+            drawn = sampler(key, n)
+        if not isinstance(drawn, Mapping) or set(drawn) != set(self.exogenous):
+            names = sorted(drawn) if isinstance(drawn, Mapping) else type(drawn).__name__
+            raise ValueError(
+                f"sampler must return a dict with every exogenous name {sorted(self.exogenous)}, "
+                f"got {names}"
+            )
+        for name, distribution in self.exogenous.items():
+            shape = (n, *distribution.batch_shape, *distribution.event_shape)
+            if jnp.shape(drawn[name]) != shape:
+                raise ValueError(
+                    f"sampler returned {name!r} with shape {jnp.shape(drawn[name])}, expected "
+                    f"{shape} (n, then the distribution's batch and event shape)"
+                )
+        return dict(drawn)
 
     def freeze(self, **values: Any) -> DesignProblem:
         """A new problem whose named exogenous parameters are fixed at the given values.

@@ -50,7 +50,6 @@ def traces(corrected, phis, batch):
     """Traces of the 8 draws for the corrected variant and for each paper flag on its own."""
     variants = {
         "corrected": "corrected",
-        "correlated": m.Variant(correlated_uniforms=True),
         "late_bias": m.Variant(bias_after_activation=True),
         "short": m.Variant(drop_final_step=True),
     }
@@ -145,18 +144,31 @@ def test_pushing_reduces_the_error(traces):
     np.testing.assert_allclose(position**2 + heading**2, costs, rtol=1e-12)
 
 
-def test_correlated_uniforms_flag(phis, traces):
-    plain, traces = traces["corrected"], traces["correlated"]
-    low, high = (np.asarray(b) for b in m.UNIFORM_RANGES["desired_pose"])
-    u = (np.asarray(phis["friction_robot_ground"]) - 0.6) / 0.2
-    desired = low + (high - low) * u[:, None]
-    for i in range(8):
-        expected = rigid.to_frame(traces.settled[i], jnp.asarray(desired[i]))
-        np.testing.assert_allclose(traces.target[i], expected, atol=1e-12)
-    # The independent variant uses the drawn desired pose instead.
-    drawn = jax.vmap(rigid.to_frame)(plain.settled, phis["desired_pose"])
-    np.testing.assert_allclose(plain.target, drawn, atol=1e-12)
-    assert not np.allclose(plain.target, traces.target)
+def test_paper_variant_draws_every_uniform_at_one_quantile(corrected):
+    key = jax.random.key(3)
+    paper = sample(m.problem("paper"), key, 50)
+    independent = sample(corrected, key, 50)
+    quantile = (np.asarray(paper["friction_robot_ground"]) - 0.6) / 0.2
+    for name, (low, high) in m.UNIFORM_RANGES.items():
+        low, high = np.asarray(low), np.asarray(high)
+        expected = low + (high - low) * quantile.reshape((50,) + (1,) * low.ndim)
+        np.testing.assert_allclose(paper[name], expected, rtol=1e-12)
+    # The shared variate is the corrected draw of friction_robot_ground; the normals are as there.
+    for name in ("friction_robot_ground", "robot1_displacement", "robot2_displacement"):
+        np.testing.assert_array_equal(paper[name], independent[name])
+
+
+def test_paper_variant_keeps_frozen_names_frozen():
+    # The sensitivity study freezes mass and target: the shared quantile must not move them,
+    # and the varied frictions stay correlated, so slopes divide by what was simulated.
+    frozen = m.problem("paper").freeze(**m.SENSITIVITY["nominal"])
+    draws = sample(frozen, jax.random.key(4), 20)
+    np.testing.assert_array_equal(draws["box_mass"], 1.0)
+    np.testing.assert_array_equal(draws["desired_pose"], np.full((20, 3), 0.3))
+    np.testing.assert_array_equal(draws["robot1_displacement"], 0.0)
+    quantile = (np.asarray(draws["friction_robot_ground"]) - 0.6) / 0.2
+    np.testing.assert_allclose(draws["friction_box_ground"], 0.4 + 0.2 * quantile, rtol=1e-12)
+    np.testing.assert_allclose(draws["friction_box_robot"], 0.1 + 0.2 * quantile, rtol=1e-12)
 
 
 def test_bias_flag_changes_only_the_plan_middle(corrected, traces):

@@ -22,8 +22,9 @@ not collide with each other; the box's rotational ground friction is linear belo
 Two variants share one simulator and differ only in three flags (`Variant`):
 
 - ``"paper"`` keeps the defects of the authors' code: all seven uniform draws share one random
-  variate (here: every uniform name takes the same quantile as "friction_robot_ground"), the
-  hidden-layer bias is added after the tanh, and the final push step is dropped.
+  variate (here: the problem's sampler gives every uniform name the quantile of its
+  "friction_robot_ground" draw; frozen names stay frozen), the hidden-layer bias is added after
+  the tanh, and the final push step is dropped.
 - ``"corrected"`` (the default) draws them independently, adds the bias before the tanh and
   simulates every step.
 """
@@ -31,6 +32,7 @@ Two variants share one simulator and differ only in three flags (`Variant`):
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
@@ -42,7 +44,7 @@ from jaxtyping import Array, Float
 
 from assay._types import Design, Exogenous, Key
 from assay.blocks import contact, networks, paths, rigid
-from assay.problem import DesignProblem
+from assay.problem import DesignProblem, independent_draws
 
 __all__ = [
     "BOX_SIDE",
@@ -128,8 +130,10 @@ class Variant:
     """Which defects of the original code the simulator reproduces.
 
     Attributes:
-        correlated_uniforms: every uniform name takes the same quantile as
-            "friction_robot_ground" (one shared random variate for all seven uniform scalars).
+        correlated_uniforms: the problem draws every uniform name at the quantile of its
+            "friction_robot_ground" draw (one shared random variate for all seven uniform
+            scalars). A property of the sampling (`problem`), not of `simulate`, so that the
+            names a study freezes stay frozen and slopes divide by the differences simulated.
         bias_after_activation: the planner adds its hidden bias after the tanh.
         drop_final_step: push for `PUSH_STEPS - 1` steps instead of `PUSH_STEPS`.
     """
@@ -281,15 +285,9 @@ def initial_state(displacements: Float[Array, "2 3"]) -> State:
     )
 
 
-def _physics(phi: Exogenous, flags: Variant, dtype: Any) -> tuple[Physics, Array]:
-    """Friction, mass and desired pose from φ, sharing one quantile in the paper variant."""
+def _physics(phi: Exogenous, dtype: Any) -> tuple[Physics, Array]:
+    """Friction, mass and desired pose from φ."""
     values = {name: jnp.asarray(phi[name], dtype) for name in UNIFORM_RANGES}
-    if flags.correlated_uniforms:
-        low, high = UNIFORM_RANGES["friction_robot_ground"]
-        quantile = (values["friction_robot_ground"] - low) / (high - low)
-        for name, (low, high) in UNIFORM_RANGES.items():
-            low_, high_ = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
-            values[name] = low_ + (high_ - low_) * quantile
     physics = Physics(
         mu_robot_ground=values["friction_robot_ground"],
         mu_box_ground=values["friction_box_ground"],
@@ -331,7 +329,7 @@ def simulate(theta: Design, phi: Exogenous, variant: str | Variant = "corrected"
     flags = _variant(variant)
     gains, planner = _check_design(theta)
     dtype = gains.dtype
-    physics, desired = _physics(phi, flags, dtype)
+    physics, desired = _physics(phi, dtype)
     offsets = jnp.asarray(ROBOT_OFFSETS, dtype)
     displacements = jnp.stack([jnp.asarray(phi[f"robot{i}_displacement"], dtype) for i in (1, 2)])
     state = initial_state(displacements)
@@ -483,7 +481,27 @@ def problem(variant: str = "corrected") -> DesignProblem:
         upper=upper,
         metrics={"position_error": position_error, "heading_error": heading_error},
         name=f"manipulation-{variant}",
+        sampler=_shared_quantile_sampler(exogenous) if flags.correlated_uniforms else None,
     )
+
+
+def _shared_quantile_sampler(
+    exogenous: dict[str, dist.Distribution],
+) -> Callable[[Key, int], Exogenous]:
+    """The paper variant's draws: independent, then every uniform name moved to the quantile of
+    "friction_robot_ground" (the original drew all seven uniform scalars from one key)."""
+    low, high = UNIFORM_RANGES["friction_robot_ground"]
+
+    def draw(key: Key, n: int) -> Exogenous:
+        phis = independent_draws(exogenous, key, n)
+        quantile = (phis["friction_robot_ground"] - low) / (high - low)
+        for name, (low_, high_) in UNIFORM_RANGES.items():
+            lower, upper = np.asarray(low_), np.asarray(high_)
+            shared = quantile.reshape((n,) + (1,) * lower.ndim)
+            phis[name] = jnp.asarray(lower, shared.dtype) + (upper - lower) * shared
+        return phis
+
+    return draw
 
 
 # --- figures ------------------------------------------------------------------------------------
