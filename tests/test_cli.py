@@ -121,5 +121,6 @@ def test_sensitivity_command_writes_a_certificate(capsys, tmp_path):
     assert status == 0 and "slope" in printed
     saved = json.loads((tmp_path / "certificate-sensitivity.json").read_text())
     assert saved["kind"] == "sensitivity"
+    assert printed.count(saved["statement"]) == 1
     status, _, err = run(capsys, "sensitivity", "toy", "--vary", "noise", *sizes)
     assert status == 2 and "nominal values are needed" in err

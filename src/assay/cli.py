@@ -304,7 +304,6 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         return 130
     path = certificate.save(out / f"certificate-{kind}.json")
     print(certificate.summary_table())
-    print(certificate.statement)
     print(f"wrote {path}")
     return 0
 
