@@ -29,3 +29,25 @@ def test_it_is_a_numpyro_distribution_for_design_problems():
     assert isinstance(SinglePrecisionNormal(0.0, 1.0), dist.Distribution)
     with pytest.raises(ValueError):
         SinglePrecisionNormal(0.0, -1.0, validate_args=True)
+
+
+@pytest.mark.parametrize("x64", [True, False])
+def test_standard_draws_follow_the_normal_law_to_the_tails(x64):
+    import scipy.stats
+
+    with jax.enable_x64(x64):
+        draws = SinglePrecisionNormal(0.0, 1.0).sample(jax.random.key(2), (200_001,))
+    draws = np.asarray(draws, dtype=np.float64)
+    assert draws.shape == (200_001,) and np.all(np.isfinite(draws))
+    # Kolmogorov-Smirnov: the 0.1% critical value of D for n = 200,001 is 1.95 / sqrt(n).
+    statistic = scipy.stats.kstest(draws, "norm").statistic
+    assert statistic < 1.95 / np.sqrt(draws.size)
+    # Beyond 4 sigma: expected n * 2 * Phi(-4) = 12.7 draws; Poisson bounds at about 0.1%
+    # are 3 and 26.
+    beyond = int(np.sum(np.abs(draws) > 4.0))
+    assert 3 <= beyond <= 26
+
+
+def test_an_odd_number_of_draws_splits_the_64_bit_words_correctly():
+    draws = np.asarray(SinglePrecisionNormal(0.0, 1.0).sample(jax.random.key(3), (7,)))
+    assert draws.shape == (7,) and len(set(draws.tolist())) == 7

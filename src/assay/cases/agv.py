@@ -388,8 +388,10 @@ def _step_noise(covariance: np.ndarray, dtype: Any) -> dist.Distribution:
     Drawn in float32 (`SinglePrecisionNormal`): the 360 noise values of a run dominated the
     cost of drawing its exogenous parameters, and float32 draws were 3.5x faster.
     """
-    std = jnp.asarray(np.sqrt(np.diag(covariance)), dtype)
-    return SinglePrecisionNormal(jnp.zeros(3, dtype), std).expand((STEPS, 3)).to_event(2)
+    std = jnp.broadcast_to(jnp.asarray(np.sqrt(np.diag(covariance)), dtype), (STEPS, 3))
+    # Parameters of the full (STEPS, 3) shape rather than `.expand`: numpyro's expanded sample
+    # reshapes the draws, which made them 1.7x slower to draw.
+    return SinglePrecisionNormal(jnp.zeros((STEPS, 3), dtype), std).to_event(2)
 
 
 def problem(variant: str = "corrected") -> DesignProblem:
