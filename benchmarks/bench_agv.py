@@ -5,7 +5,8 @@
 - FD / AD time for one gradient;
 - the whole `assay run agv` optimization (paper variant), compilation included (target < 15 s),
   and the compile time (target < 5 s);
-- block maxima of 1,000 x 1,000 simulations (target < 5 s on both cores); baseline: one device.
+- block maxima of 1,000 x 1,000 simulations (target < 5 s on both cores); baseline: one device;
+  also in single precision (`precision="single"`).
 
 One-device figures come from a child process, since the device count is fixed when JAX starts.
 """
@@ -42,15 +43,14 @@ def _gradient_figures() -> dict[str, float]:
     return figures
 
 
-def _maxima_seconds(blocks: int) -> float:
+def _maxima_seconds(blocks: int, precision: str = "double") -> float:
     problem = agv.problem("corrected")
     design = problem.design
     key = jax.random.key(0)
-    block_maxima(problem, design, key=key, metric="max_estimation_error", blocks=4, block_size=1000)
+    runs = dict(key=key, metric="max_estimation_error", block_size=1000, precision=precision)
+    block_maxima(problem, design, blocks=4, **runs)
     started = time.perf_counter()
-    block_maxima(
-        problem, design, key=key, metric="max_estimation_error", blocks=blocks, block_size=1000
-    )
+    block_maxima(problem, design, blocks=blocks, **runs)
     return time.perf_counter() - started
 
 
@@ -76,6 +76,7 @@ def rows() -> list[tuple[str, float, str]]:
     result = optimize(problem, key=jax.random.fold_in(jax.random.key(0), 0), samples=SAMPLES)
     optimization = time.perf_counter() - started
     maxima = _maxima_seconds(1000)
+    single_precision = _maxima_seconds(1000, "single")
     single = _one_device_figures()
     return [
         (f"value+grad N=512, {devices} devices", gradient["ad"] * 1e3, "ms"),
@@ -87,5 +88,6 @@ def rows() -> list[tuple[str, float, str]]:
         ("optimization iterations / evaluations", result.iterations, f"/{result.evaluations}"),
         (f"block maxima 1000 x 1000, {devices} devices", maxima, "s"),
         ("block maxima 1000 x 1000, 1 device (baseline)", single["maxima"], "s"),
+        (f"block maxima 1000 x 1000, {devices} devices, float32", single_precision, "s"),
         ("simulations per second, both cores", 1e6 / maxima, "sims/s"),
     ]

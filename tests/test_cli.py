@@ -124,3 +124,14 @@ def test_sensitivity_command_writes_a_certificate(capsys, tmp_path):
     assert printed.count(saved["statement"]) == 1
     status, _, err = run(capsys, "sensitivity", "toy", "--vary", "noise", *sizes)
     assert status == 2 and "nominal values are needed" in err
+
+
+def test_certify_in_single_precision(capsys, tmp_path):
+    sizes = ["--blocks", "20", "--block-size", "10", "--holdout", "0", "--out", str(tmp_path)]
+    status, _, _ = run(capsys, "--quiet", "certify", "toy", "--precision", "single", *sizes)
+    assert status == 0
+    saved = json.loads((tmp_path / "certificate-worst-case.json").read_text())
+    assert saved["provenance"]["precision"] == "single"
+    with pytest.raises(SystemExit) as stopped:
+        run(capsys, "certify", "toy", "--precision", "half", *sizes)
+    assert stopped.value.code == 2 and "invalid choice: 'half'" in capsys.readouterr().err

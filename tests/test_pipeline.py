@@ -124,3 +124,10 @@ def test_ablation_re_solves_on_one_sample_set(tmp_path):
     # FD reaches the same optimum of this smooth problem to its truncation error.
     assert rows[1]["mean"] == pytest.approx(direct.mean, rel=1e-6)
     assert json.loads((tmp_path / "ablation.json").read_text())["rows"] == rows
+
+
+def test_a_configuration_with_an_unknown_precision_is_refused(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text('case = "toy"\nprecision = "half"\n')
+    with pytest.raises(ValueError, match='precision must be "double" or "single"'):
+        RunConfig.from_toml(path)

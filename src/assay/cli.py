@@ -178,6 +178,7 @@ def _run_config(args: argparse.Namespace):
         blocks=getattr(args, "blocks", 1000),
         block_size=getattr(args, "block_size", 1000),
         holdout=getattr(args, "holdout", 200),
+        precision=getattr(args, "precision", "double"),
         fit=getattr(args, "fit", "mle"),
     )
 
@@ -274,6 +275,7 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         blocks=args.blocks,
         block_size=args.block_size,
         holdout=args.holdout,
+        precision=args.precision,
         method=args.method,
         content=args.level,
         confidence=args.level,
@@ -529,6 +531,13 @@ def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--blocks", type=int, default=1000, help="block maxima to fit (1000)")
     parser.add_argument("--block-size", type=int, default=1000, help="runs per block (1000)")
     parser.add_argument("--holdout", type=int, default=200, help="held-out blocks (200)")
+    parser.add_argument(
+        "--precision",
+        choices=("double", "single"),
+        default="double",
+        help="simulate certification runs in float64 (double, the default) or float32 (single: "
+        "faster, for simulators that compute in their inputs' precision)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

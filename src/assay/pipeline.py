@@ -48,6 +48,7 @@ class RunConfig:
         blocks: block maxima to fit.
         block_size: simulations per block.
         holdout: further blocks for the soundness test, never used in the fit.
+        precision: "double" or "single": the precision certification simulates in.
         fit: "mle" or "bayes".
         content: fraction of blocks the bound covers.
         confidence: confidence of the bound.
@@ -65,9 +66,17 @@ class RunConfig:
     blocks: int = 1000
     block_size: int = 1000
     holdout: int = 200
+    precision: str = "double"
     fit: str = "mle"
     content: float = 0.97
     confidence: float = 0.97
+
+    def __post_init__(self) -> None:
+        if self.precision not in ("double", "single"):
+            raise ValueError(
+                f'precision must be "double" or "single" (float32 certification), '
+                f"got {self.precision!r}"
+            )
 
     def to_toml(self) -> str:
         """The configuration as TOML text that `RunConfig.from_toml` reads back."""
@@ -184,6 +193,7 @@ def run(
             blocks=config.blocks,
             block_size=config.block_size,
             holdout=config.holdout,
+            precision=config.precision,  # type: ignore[arg-type]
             method=config.fit,  # type: ignore[arg-type]
             content=config.content,
             confidence=config.confidence,
@@ -207,6 +217,7 @@ def run(
             blocks=config.blocks,
             block_size=config.block_size,
             holdout=config.holdout,
+            precision=config.precision,  # type: ignore[arg-type]
             method=config.fit,  # type: ignore[arg-type]
             content=config.content,
             confidence=config.confidence,

@@ -8,6 +8,7 @@ import pytest
 
 from assay.blocks import ekf
 from assay.cases import agv
+from assay.certify.sampling import block_maxima
 
 matplotlib.use("Agg")
 
@@ -205,3 +206,14 @@ def test_trajectories_and_plot(paper, phis512):
     ax = agv.plot_trajectories(figure.gca(), paper.design, true, estimated, resolution=30)
     assert len(ax.lines) == 6 and len(ax.patches) == 12
     plt.close(figure)
+
+
+def test_single_precision_certification_runs_agree_with_double():
+    # Float32 simulation of the same draws: on 300 blocks of 1,000 the maxima differed by at
+    # most 2.4e-5 relative (docs/design.md); 1e-3 leaves a factor of 40 for other draws.
+    problem = agv.problem()
+    runs = dict(key=jax.random.key(8), metric="max_estimation_error", blocks=2, block_size=200)
+    double = block_maxima(problem, problem.design, **runs)
+    single = block_maxima(problem, problem.design, precision="single", **runs)
+    np.testing.assert_allclose(single.maxima, double.maxima, rtol=1e-3)
+    assert not np.array_equal(single.maxima, double.maxima)

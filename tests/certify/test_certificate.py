@@ -83,6 +83,22 @@ def test_provenance(certificate):
     assert set(provenance["versions"]) >= {"assay", "jax", "numpyro", "scipy", "python"}
     assert provenance["utc"].endswith("+00:00")
     assert provenance["timings"]["total_s"] >= provenance["timings"]["sampling_s"] >= 0
+    assert provenance["precision"] == "double"
+
+
+def test_a_single_precision_certificate_says_so():
+    single = certify(
+        simple_problem(),
+        DESIGN,
+        key=jax.random.key(3),
+        blocks=20,
+        block_size=20,
+        holdout=0,
+        precision="single",
+    )
+    assert single.provenance["precision"] == "single"
+    rows = [line.split() for line in single.summary_table().splitlines()]
+    assert ["precision", "single"] in rows
 
 
 def test_json_round_trip(certificate, tmp_path):

@@ -153,6 +153,7 @@ def test_store_directory_and_mismatches(problem, key, tmp_path):
         "key_data": dict(key=jax.random.key(7)),
         "metric": dict(metric="wavy"),
         "block_size": dict(block_size=9),
+        "precision": dict(precision="single"),
     }
     for field, change in mismatches.items():
         arguments = dict(design=DESIGN, key=key, blocks=3, block_size=8, store=store) | change
@@ -351,3 +352,42 @@ def test_two_host_devices_give_identical_maxima(problem, key):
     slopes = slope_maxima(problem, DESIGN, key=key, blocks=5, block_size=37)
     assert worst_hex == worst.maxima.tobytes().hex()
     assert slopes_hex == slopes.maxima.tobytes().hex()
+
+
+def test_single_precision_simulates_the_same_draws_in_float32(problem, key):
+    double = block_maxima(problem, DESIGN, key=key, blocks=6, block_size=50)
+    single = block_maxima(problem, DESIGN, key=key, blocks=6, block_size=50, precision="single")
+    assert double.precision == "double" and single.precision == "single"
+    # The same runs, rounded to float32: |error| of a + b is at most a few float32 ulps of it.
+    np.testing.assert_allclose(single.maxima, double.maxima, rtol=4 * 2.0**-23)
+    assert not np.array_equal(single.maxima, double.maxima)
+    in_float32 = simple_problem()
+    in_float32 = DesignProblem(
+        DESIGN,
+        exogenous=in_float32.exogenous,
+        simulate=lambda theta, phi: theta[0] * 0.0 + (1.0 if theta.dtype == jnp.float32 else 0.0),
+        cost=lambda trace: trace,
+    )
+    flags = block_maxima(in_float32, DESIGN, key=key, blocks=2, block_size=4, precision="single")
+    np.testing.assert_array_equal(flags.maxima, [1.0, 1.0])
+
+
+def test_single_precision_slopes_divide_by_the_float32_draws(problem, key):
+    single = slope_maxima(
+        problem,
+        DESIGN,
+        key=key,
+        vary=["a"],
+        nominal={"b": 0.0},
+        blocks=3,
+        block_size=40,
+        precision="single",
+    )
+    # theta * a + b with theta = 1 and b = 0: numerator and distance are the same float32
+    # difference of the draws, so every slope is 1 up to the norm's rounding (an ulp or two).
+    np.testing.assert_allclose(single.maxima, 1.0, rtol=4 * 2.0**-23)
+
+
+def test_an_unknown_precision_is_an_error(problem, key):
+    with pytest.raises(ValueError, match='precision must be "double" or "single"'):
+        block_maxima(problem, DESIGN, key=key, blocks=2, block_size=4, precision="half")

@@ -35,6 +35,7 @@ from assay._types import Design, Key
 from assay.certify.gev import GEVFit, fit_gev
 from assay.certify.sampling import (
     BlockMaxima,
+    Precision,
     ProblemSpec,
     Progress,
     _typed_key,
@@ -227,6 +228,7 @@ class Certificate:
             ("blocks x block size", f"{self.blocks:,} x {self.block_size:,}"),
             ("held-out blocks", f"{self.holdout:,}"),
             ("simulations", f"{self.simulations:,}"),
+            ("precision", str(self.provenance.get("precision", "double"))),
             ("failed simulations", f"{self.failures:,}"),
             ("content / confidence", f"{_percent(self.content)} / {_percent(self.confidence)}"),
         ]
@@ -513,6 +515,7 @@ def _certificate(
         "chunk_blocks": sample.chunk_blocks,
         "resumed_blocks": sample.resumed_blocks,
         "executor": sample.executor,
+        "precision": sample.precision,
         "versions": _versions(),
         "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "timings": timings,
@@ -565,6 +568,7 @@ def certify(
     chunk_blocks: int | None = None,
     executor: Any = None,
     problem_spec: ProblemSpec | str | None = None,
+    precision: Precision = "double",
 ) -> Certificate:
     """Certify the worst case of a metric of a design (the paper's Algorithm 1).
 
@@ -596,6 +600,9 @@ def certify(
             to the bit on the same platform (block `b` always uses `fold_in(key, b)`).
         problem_spec: `(spec, options)` for `assay.cases.load_problem` that loads `problem`
             (a case name or `"path/file.py:factory"`); a `RayExecutor`'s workers need it.
+        precision: `"double"` or `"single"` (simulate in float32: faster, for a simulator
+            that computes in its inputs' precision; see `block_maxima`). Recorded in the
+            certificate's provenance.
 
     Returns:
         The `Certificate`.
@@ -631,6 +638,7 @@ def certify(
         progress=progress,
         executor=executor,
         problem_spec=problem_spec,
+        precision=precision,
     )
     return _certificate(
         sample,
@@ -668,6 +676,7 @@ def sensitivity(
     chunk_blocks: int | None = None,
     executor: Any = None,
     problem_spec: ProblemSpec | str | None = None,
+    precision: Precision = "double",
 ) -> Certificate:
     """Certify the sensitivity of a metric to some exogenous names (the paper's Algorithm 2).
 
@@ -679,7 +688,7 @@ def sensitivity(
     Args:
         problem, design, key, metric, blocks, block_size, holdout, method, content,
             confidence, nonfinite, store, progress, fit_key, fit_options, chunk_blocks,
-            executor, problem_spec: as in `certify` (`block_size` counts pairs, two
+            executor, problem_spec, precision: as in `certify` (`block_size` counts pairs, two
             simulations each; `problem_spec` names the problem before `nominal` freezes).
         vary: the exogenous names that vary; `None` means every name the problem does not freeze.
         nominal: values for each name that is neither varied nor frozen in `problem`.
@@ -713,6 +722,7 @@ def sensitivity(
         progress=progress,
         executor=executor,
         problem_spec=problem_spec,
+        precision=precision,
     )
     return _certificate(
         sample,
