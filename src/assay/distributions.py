@@ -46,7 +46,7 @@ class SinglePrecisionNormal(dist.Normal):
 
 def _random_words(key: jax.Array, count: int) -> jax.Array:
     """`count` random 32-bit words: halves of 64-bit words where 64-bit integers are enabled."""
-    if not jax.config.jax_enable_x64:
+    if jax.dtypes.canonicalize_dtype(jnp.uint64) != jnp.uint64:
         return jax.random.bits(key, (count,), jnp.uint32)
     wide = jax.random.bits(key, (-(-count // 2),), jnp.uint64)
     halves = jnp.stack([(wide >> 32).astype(jnp.uint32), wide.astype(jnp.uint32)], axis=-1)
