@@ -132,8 +132,14 @@ class DesignProblem:
     frozen: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     name: str = "problem"
     sampler: Callable[[Key, int], Exogenous] | None = None
+    _compiled_draws: Callable[[Key, int], Exogenous] = dataclasses.field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
+        # Called outside a trace, drawing op by op compiled every operation of every
+        # distribution: 1.4 s for 20 AGV draws, against one compilation of the whole draw.
+        object.__setattr__(self, "_compiled_draws", jax.jit(self._draws, static_argnums=1))
         _check_design(self.design)
         if not isinstance(self.exogenous, Mapping) or not self.exogenous:
             raise ValueError(
@@ -239,9 +245,12 @@ class DesignProblem:
         Returns:
             A dict from each exogenous name to an array with a leading batch axis of length `n`.
         """
-        if int(n) != n or n < 1:
+        if isinstance(n, bool) or int(n) != n or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
-        n = int(n)
+        return self._compiled_draws(key, int(n))
+
+    def _draws(self, key: Key, n: int) -> Exogenous:
+        """`sample_exogenous` itself, compiled once per `n` by `__post_init__`."""
         if self.sampler is None:
             phis = independent_draws(self.exogenous, key, n, skip=set(self.frozen))
         else:

@@ -21,6 +21,7 @@ Two variants share one simulator and differ only in three flags (`Variant`):
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import equinox as eqx
@@ -183,6 +184,12 @@ def _navigation(position: Array, smoothing: float) -> tuple[Array, Array]:
         clearance_min=0.005,
         smoothing=smoothing,
     )
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _navigation_field(points: Float[Array, "n 2"], smoothing: float) -> Float[Array, " n"]:
+    """V at many points, compiled (the figure's 40,000-point field took 1.2 s op by op)."""
+    return jax.vmap(lambda p: _navigation(p, smoothing)[0])(points)
 
 
 def initial_carry(initial_state: Float[Array, "3"]) -> _Carry:
@@ -450,9 +457,15 @@ def trajectories(
         >>> true.shape
         (3, 61, 2)
     """
-    flags = _variant(variant)
-    traces = jax.jit(jax.vmap(lambda phi: simulate(design, phi, flags)))(phis)
+    traces = _batched_simulation(jnp.asarray(design), phis, _variant(variant))
     return traces.states[..., :2], traces.estimates[..., :2]
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _batched_simulation(design: Array, phis: Exogenous, flags: Variant) -> AGVTrace:
+    """`simulate` over a batch of draws, compiled once per variant and batch shape (figures of
+    the initial and the optimized design share it: 1.2 s of compilation saved per design)."""
+    return jax.vmap(lambda phi: simulate(design, phi, flags))(phis)
 
 
 def plot_trajectories(
@@ -496,7 +509,7 @@ def plot_trajectories(
     ys = np.linspace(-1.25, 1.25, resolution)
     grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
     smoothing = _variant(variant).navigation_smoothing
-    values = jax.vmap(lambda p: _navigation(p, smoothing)[0])(jnp.asarray(grid))
+    values = _navigation_field(jnp.asarray(grid), smoothing)
     field = np.log10(np.asarray(values).reshape(resolution, resolution))
     mesh = ax.contourf(xs, ys, field, levels=30, cmap="magma_r", alpha=0.8)
     ax.figure.colorbar(mesh, ax=ax, label="log10 V")

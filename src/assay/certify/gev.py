@@ -16,6 +16,7 @@ intervals) or by a Bayesian posterior (NumPyro NUTS). All fitting runs in float6
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -511,7 +512,14 @@ def _upper_quantile(values: np.ndarray, q: float) -> float:
 
 def _gev_np(fn: Any, *args: Any) -> np.ndarray:
     with jax.enable_x64(True):
-        return np.asarray(fn(*(jnp.asarray(a, dtype=jnp.float64) for a in args)))
+        return np.asarray(_compiled(fn)(*(jnp.asarray(a, dtype=jnp.float64) for a in args)))
+
+
+@functools.cache
+def _compiled(fn: Any) -> Any:
+    """`fn` compiled once per argument shape: op by op, one CDF curve for a figure compiled
+    every elementwise operation and took 0.55 s."""
+    return jax.jit(fn)
 
 
 @dataclass(frozen=True, eq=False)
