@@ -98,6 +98,19 @@ def test_the_agv_certificate_on_ray_equals_local_to_the_bit(ray_executor):
     assert remote.bound == local.bound
 
 
+def test_single_precision_travels_to_the_workers(ray_executor):
+    agv = load_problem("agv")
+    run = dict(key=jax.random.key(2), metric="max_estimation_error", blocks=4, block_size=20)
+    local = block_maxima(agv, agv.design, precision="single", **run)
+    remote = block_maxima(
+        agv, agv.design, precision="single", executor=ray_executor, problem_spec="agv", **run
+    )
+    assert remote.precision == "single"
+    assert np.array_equal(local.maxima, remote.maxima)
+    double = block_maxima(agv, agv.design, **run)
+    assert not np.array_equal(double.maxima, remote.maxima)
+
+
 def test_a_spec_that_loads_another_problem_is_refused(ray_executor, toy):
     frozen = toy.freeze(initial_state=1.0)
     with pytest.raises(ValueError, match="loads a problem that differs"):
