@@ -662,7 +662,8 @@ def block_maxima(
             `ValueError` after sampling; `"inf"` counts it as `+inf` (the block maximum is inf).
         store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima are
             saved atomically after every chunk; a later call with the same store resumes at the
-            first missing block. A store of another design, key, metric or block size is an error.
+            first missing block. A store of another design, key, metric, block size or precision
+            is an error.
         progress: `progress(done_simulations, total_simulations)`, called before the first chunk
             and after each chunk.
         executor: where the chunks run: `None` (this process, the block axis sharded over its
