@@ -181,27 +181,30 @@ def run(
         raise KeyboardInterrupt
 
     started = time.perf_counter()
+    # What every certificate of the run shares: sizes, fit, precision and where blocks run.
+    common: dict[str, Any] = dict(
+        metric=metric,
+        blocks=config.blocks,
+        block_size=config.block_size,
+        holdout=config.holdout,
+        precision=config.precision,
+        method=config.fit,
+        content=config.content,
+        confidence=config.confidence,
+        fit_key=jax.random.fold_in(key, _FIT),
+        executor=executor,
+        problem_spec=(config.case, config.options),
+    )
     certificates = {}
     for label, design in [("initial", problem.design), ("optimized", result.design)]:
         logger.info("certifying the %s design: %s", label, metric)
-        report = _stage_progress(progress, f"certify {label}")
         certificates[label] = certify(
             problem,
             design,
             key=jax.random.fold_in(key, _CERTIFY),
-            metric=metric,
-            blocks=config.blocks,
-            block_size=config.block_size,
-            holdout=config.holdout,
-            precision=config.precision,  # type: ignore[arg-type]
-            method=config.fit,  # type: ignore[arg-type]
-            content=config.content,
-            confidence=config.confidence,
             store=out / f"maxima-{label}.npz",
-            fit_key=jax.random.fold_in(key, _FIT),
-            progress=report,
-            executor=executor,
-            problem_spec=(config.case, config.options),
+            progress=_stage_progress(progress, f"certify {label}"),
+            **common,
         )
         certificates[label].save(out / f"certificate-{label}.json")
     study = config.sensitivity_study()
@@ -211,21 +214,11 @@ def run(
             problem,
             result.design,
             key=jax.random.fold_in(key, _SENSITIVITY),
-            metric=metric,
             vary=study["vary"],
             nominal=study.get("nominal"),
-            blocks=config.blocks,
-            block_size=config.block_size,
-            holdout=config.holdout,
-            precision=config.precision,  # type: ignore[arg-type]
-            method=config.fit,  # type: ignore[arg-type]
-            content=config.content,
-            confidence=config.confidence,
             store=out / "maxima-sensitivity.npz",
-            fit_key=jax.random.fold_in(key, _FIT),
             progress=_stage_progress(progress, "sensitivity"),
-            executor=executor,
-            problem_spec=(config.case, config.options),
+            **common,
         )
         certificates["sensitivity"].save(out / "certificate-sensitivity.json")
     certify_time = time.perf_counter() - started
