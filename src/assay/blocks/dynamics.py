@@ -7,13 +7,17 @@ length dt moves along the heading at the middle of the step (the paper's appendi
     y' = y + dt v sin(θ + dt ω / 2)
     θ' = θ + dt ω
 
-plus an additive process-noise vector w.
+plus an additive process-noise vector w. States, controls and noise are arrays or tuples of
+scalar entries (`assay.blocks.entries`); each function returns the form it was given.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+
+from assay.blocks import entries as _entries
+from assay.blocks.entries import Matrix, Vector
+from assay.blocks.trig import sincos
 
 __all__ = ["dubins_jacobian", "dubins_step"]
 
@@ -23,22 +27,17 @@ def _check_dt(dt: float) -> None:
         raise ValueError(f"dt must be a positive time step in seconds, got {dt!r}")
 
 
-def dubins_step(
-    state: Float[Array, "3"],
-    control: Float[Array, "2"],
-    dt: float,
-    noise: Float[Array, "3"] | None = None,
-) -> Float[Array, "3"]:
+def dubins_step(state: Vector, control: Vector, dt: float, noise: Vector | None = None) -> Vector:
     """One midpoint-heading step of the unicycle, with optional additive noise.
 
     Args:
-        state: [x, y, θ].
+        state: [x, y, θ], an array of shape (3,) or a tuple of 3 scalars.
         control: [v, ω], linear (m/s) and angular (rad/s) velocity.
         dt: the step length in seconds (> 0).
         noise: an additive process-noise vector w added to the new state, or None.
 
     Returns:
-        The next state [x, y, θ] (the heading is not wrapped).
+        The next state [x, y, θ] in the form of `state` (the heading is not wrapped).
 
     Example:
         >>> import jax.numpy as jnp
@@ -46,25 +45,16 @@ def dubins_step(
         Array([0.5, 0. , 0. ], dtype=float64)
     """
     _check_dt(dt)
-    state = jnp.asarray(state)
-    control = jnp.asarray(control)
-    if state.shape[-1:] != (3,) or control.shape[-1:] != (2,):
-        raise ValueError(
-            f"dubins_step expects a state of shape (3,) and a control of shape (2,), got "
-            f"{state.shape} and {control.shape}"
-        )
-    v, omega = control[0], control[1]
-    heading = state[2] + 0.5 * dt * omega
-    delta = jnp.stack([dt * v * jnp.cos(heading), dt * v * jnp.sin(heading), dt * omega])
-    new = state + delta
+    x, y, theta = _entries.vector(state, 3, "the dubins_step state")
+    v, omega = _entries.vector(control, 2, "the dubins_step control")
+    sine, cosine = sincos(theta + 0.5 * dt * omega)
+    new = [x + dt * v * cosine, y + dt * v * sine, theta + dt * omega]
     if noise is not None:
-        new = new + noise
-    return new
+        new = [a + b for a, b in zip(new, _entries.vector(noise, 3, "the noise"), strict=True)]
+    return _entries.pack(state, new)
 
 
-def dubins_jacobian(
-    state: Float[Array, "3"], control: Float[Array, "2"], dt: float
-) -> Float[Array, "3 3"]:
+def dubins_jacobian(state: Vector, control: Vector, dt: float) -> Matrix:
     """The Jacobian ∂q'/∂q of `dubins_step` with respect to the state (noise-free).
 
     Example:
@@ -73,16 +63,9 @@ def dubins_jacobian(
         Array(0.5, dtype=float64)
     """
     _check_dt(dt)
-    state = jnp.asarray(state)
-    control = jnp.asarray(control)
-    v, omega = control[0], control[1]
-    heading = state[2] + 0.5 * dt * omega
-    zero = jnp.zeros_like(heading)
-    one = jnp.ones_like(heading)
-    return jnp.stack(
-        [
-            jnp.stack([one, zero, -dt * v * jnp.sin(heading)]),
-            jnp.stack([zero, one, dt * v * jnp.cos(heading)]),
-            jnp.stack([zero, zero, one]),
-        ]
-    )
+    _, _, theta = _entries.vector(state, 3, "the dubins_jacobian state")
+    v, omega = _entries.vector(control, 2, "the dubins_jacobian control")
+    sine, cosine = sincos(theta + 0.5 * dt * omega)
+    zero, one = jnp.zeros_like(sine), jnp.ones_like(sine)
+    rows = [[one, zero, -dt * v * sine], [zero, one, dt * v * cosine], [zero, zero, one]]
+    return _entries.pack_matrix(state, rows)

@@ -7,25 +7,40 @@ where they are known, which is cheaper under `vmap` and reverse-mode differentia
 The covariance update is Joseph's form, P+ = (I - K H) P (I - K H)^T + K R K^T, symmetrized,
 which keeps P symmetric positive definite under round-off where the short form P - K H P does not.
 Measurement components flagged in `angle_mask` have their residual wrapped to (-π, π].
+
+A belief's mean and covariance are arrays or tuples of scalar entries (`assay.blocks.entries`),
+and every function returns the form it was given. For states of up to `_UNROLLED_MAX` entries the
+matrix products are written out entry by entry: in the tuple form a batched filter step is then
+elementwise arithmetic only, which XLA:CPU fuses and vectorizes over the batch.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
+
+from assay.blocks import entries as _entries
+from assay.blocks.entries import Matrix, Vector
 
 __all__ = ["EKFState", "init", "predict", "update", "update_independent", "wrap_angle"]
 
 
 class EKFState(eqx.Module):
-    """The filter's belief: a Gaussian with `mean` (n,) and covariance `cov` (n, n)."""
+    """The filter's belief: a Gaussian with `mean` (n,) and covariance `cov` (n, n), both arrays
+    or both tuples of entries."""
 
-    mean: Float[Array, " n"]
-    cov: Float[Array, "n n"]
+    mean: Vector
+    cov: Matrix
+
+
+_UNROLLED_MAX = 4
+"""Up to this state size the products are written out entry by entry (also for arrays)."""
 
 
 def wrap_angle(angle: ArrayLike) -> Array:
@@ -41,14 +56,19 @@ def wrap_angle(angle: ArrayLike) -> Array:
     return angle - 2 * jnp.pi * jnp.ceil((angle - jnp.pi) / (2 * jnp.pi))
 
 
-def init(mean: Float[ArrayLike, " n"], cov: Float[ArrayLike, "n n"]) -> EKFState:
-    """The initial belief N(mean, cov).
+def init(mean: Vector | ArrayLike, cov: Matrix | ArrayLike) -> EKFState:
+    """The initial belief N(mean, cov), as arrays or as tuples of entries.
 
     Example:
         >>> import jax.numpy as jnp
         >>> init(jnp.zeros(3), jnp.eye(3)).cov.shape
         (3, 3)
     """
+    if _entries.is_entries(mean):
+        n = len(mean)
+        rows = _entries.matrix(cov, n, n, "the initial covariance")
+        entries = _entries.vector(mean, n, "the initial mean")
+        return EKFState(mean=tuple(entries), cov=tuple(tuple(row) for row in rows))
     mean = jnp.asarray(mean)
     cov = jnp.asarray(cov, dtype=mean.dtype)
     if mean.ndim != 1 or cov.shape != (mean.shape[0], mean.shape[0]):
@@ -59,8 +79,28 @@ def init(mean: Float[ArrayLike, " n"], cov: Float[ArrayLike, "n n"]) -> EKFState
     return EKFState(mean=mean, cov=cov)
 
 
+def _as_arrays(state: EKFState) -> EKFState:
+    return EKFState(mean=_entries.as_array(state.mean), cov=_entries.as_array(state.cov))
+
+
+def _as_entries(state: EKFState) -> EKFState:
+    n = _entries.length(state.mean, "the mean")
+    return init(tuple(_entries.vector(state.mean, n, "mean")), state.cov)
+
+
 def _symmetric(matrix: Array) -> Array:
     return 0.5 * (matrix + matrix.T)
+
+
+def _downdate(P: list[list[Array]], c: list[Array], scale: Array, a: int, b: int) -> Array:
+    """Entry (a, b) of P - scale · c c^T."""
+    return P[a][b] - c[a] * c[b] * scale
+
+
+def _symmetric_entries(n: int, entry: Callable[[int, int], Array]) -> list[list[Array]]:
+    """The rows of the symmetric matrix whose entries (i, j), i <= j, are `entry(i, j)`."""
+    upper = {(i, j): entry(i, j) for i in range(n) for j in range(i, n)}
+    return [[upper[min(i, j), max(i, j)] for j in range(n)] for i in range(n)]
 
 
 def _solve(S: Array, B: Array) -> Array:
@@ -99,40 +139,43 @@ def _check_square(name: str, matrix: Array, n: int) -> None:
 
 
 def _linearize(
-    mean: Array,
-    h: Callable[[Array], Array],
-    z: Array,
-    jacobian: Callable[[Array], Array] | Array | None,
+    mean: Vector,
+    h: Callable[[Vector], Vector],
+    z: Vector | ArrayLike,
+    jacobian: Callable[[Vector], Matrix] | Matrix | None,
     angle_mask: Bool[ArrayLike, " k"] | None,
-) -> tuple[Array, Array]:
-    """The measurement Jacobian at `mean` and the residual z - h(mean), angles wrapped."""
-    k, n = z.shape[0], mean.shape[0]
-    predicted = h(mean)
-    if predicted.shape != (k,):
-        raise ValueError(f"h must return a measurement of shape ({k},), got {predicted.shape}")
+) -> tuple[list[list[Array]], list[Array]]:
+    """The entries of the measurement Jacobian at `mean` and of the residual z - h(mean), angles
+    wrapped."""
+    n = _entries.length(mean, "the mean")
+    z_entries = _entries.vector(z, _entries.length(z, "z"), "z")
+    k = len(z_entries)
+    predicted = _entries.vector(h(mean), k, "the measurement h returns")
     if jacobian is None:
         H = jax.jacfwd(h)(mean)
     elif callable(jacobian):
         H = jacobian(mean)
     else:
-        H = jnp.asarray(jacobian)
-    if H.shape != (k, n):
-        raise ValueError(f"the measurement Jacobian must have shape ({k}, {n}), got {H.shape}")
-    residual = z - predicted
+        H = jacobian
+    H_entries = _entries.matrix(H, k, n, "the measurement Jacobian")
+    residual = [a - b for a, b in zip(z_entries, predicted, strict=True)]
     if angle_mask is not None:
-        mask = jnp.asarray(angle_mask, dtype=bool)
-        if mask.shape != (k,):
-            raise ValueError(f"angle_mask must have shape ({k},), got {mask.shape}")
-        residual = jnp.where(mask, wrap_angle(residual), residual)
-    return H, residual
+        if np.shape(angle_mask) != (k,):
+            raise ValueError(f"angle_mask must have shape ({k},), got {np.shape(angle_mask)}")
+        if isinstance(angle_mask, jax.core.Tracer):
+            residual = [jnp.where(angle_mask[i], wrap_angle(r), r) for i, r in enumerate(residual)]
+        else:
+            mask = np.asarray(angle_mask, dtype=bool)
+            residual = [wrap_angle(r) if mask[i] else r for i, r in enumerate(residual)]
+    return H_entries, residual
 
 
 def predict(
     state: EKFState,
-    f: Callable[[Array, Array], Array],
-    u: Float[ArrayLike, " m"],
-    Q: Float[ArrayLike, "n n"],
-    jacobian: Callable[[Array, Array], Array] | None = None,
+    f: Callable[[Vector, Vector], Vector],
+    u: Vector,
+    Q: Matrix | Float[ArrayLike, "n n"],
+    jacobian: Callable[[Vector, Vector], Matrix] | None = None,
 ) -> EKFState:
     """The prior after one step of the model x' = f(x, u) + w, w ~ N(0, Q).
 
@@ -152,25 +195,31 @@ def predict(
         >>> s.mean, s.cov[0, 0]
         (Array([1., 1.], dtype=float64), Array(2., dtype=float64))
     """
-    u = jnp.asarray(u)
-    n = state.mean.shape[0]
-    Q = jnp.asarray(Q, dtype=state.cov.dtype)
-    _check_square("Q", Q, n)
+    n = _entries.length(state.mean, "the mean")
     mean = f(state.mean, u)
-    if mean.shape != (n,):
-        raise ValueError(f"f must return a state of shape ({n},), got {mean.shape}")
+    if _entries.length(mean, "the state f returns") != n:
+        raise ValueError(f"f must return a state of {n} entries, got {_entries.length(mean, 'f')}")
     F = jax.jacfwd(f)(state.mean, u) if jacobian is None else jacobian(state.mean, u)
-    _check_square("the transition Jacobian", F, n)
-    cov = _symmetric(F @ state.cov @ F.T + Q)
-    return EKFState(mean=mean, cov=cov)
+    if not _entries.is_entries(state.mean) and n > _UNROLLED_MAX:
+        P, F = _entries.as_array(state.cov), _entries.as_array(F)
+        Q = jnp.asarray(Q, dtype=P.dtype)
+        _check_square("Q", Q, n)
+        _check_square("the transition Jacobian", F, n)
+        return EKFState(mean=mean, cov=_symmetric(F @ P @ F.T + Q))
+    F_ = _entries.matrix(F, n, n, "the transition Jacobian")
+    P_ = _entries.matrix(state.cov, n, n, "the covariance")
+    Q_ = _entries.matrix(Q, n, n, "Q", jnp.result_type(P_[0][0]))
+    FP = [[_entries.dot(F_[i], [P_[m][j] for m in range(n)]) for j in range(n)] for i in range(n)]
+    cov = _symmetric_entries(n, lambda i, j: _entries.dot(FP[i], F_[j]) + Q_[i][j])
+    return EKFState(mean=mean, cov=_entries.pack_matrix(state.mean, cov))
 
 
 def update(
     state: EKFState,
-    h: Callable[[Array], Array],
-    z: Float[ArrayLike, " k"],
+    h: Callable[[Vector], Vector],
+    z: Vector | Float[ArrayLike, " k"],
     R: Float[ArrayLike, "k k"],
-    jacobian: Callable[[Array], Array] | Array | None = None,
+    jacobian: Callable[[Vector], Matrix] | Matrix | None = None,
     angle_mask: Bool[ArrayLike, " k"] | None = None,
 ) -> EKFState:
     """The posterior after observing z = h(x) + v, v ~ N(0, R).
@@ -194,15 +243,31 @@ def update(
         >>> s.mean, s.cov
         (Array([0.5], dtype=float64), Array([[0.5]], dtype=float64))
     """
-    mean, cov = state.mean, state.cov
+    if _entries.is_entries(state.mean):
+        return _as_entries(_joint_update(_as_arrays(state), h, z, R, jacobian, angle_mask, True))
+    return _joint_update(state, h, z, R, jacobian, angle_mask, False)
+
+
+def _joint_update(
+    state: EKFState,
+    h: Callable[[Vector], Vector],
+    z: Vector | ArrayLike,
+    R: ArrayLike,
+    jacobian: Callable[[Vector], Matrix] | Matrix | None,
+    angle_mask: Bool[ArrayLike, " k"] | None,
+    entries_model: bool,
+) -> EKFState:
+    """`update` on an array belief; `entries_model`: h and jacobian take and return tuples."""
+    mean, cov = _entries.as_array(state.mean), _entries.as_array(state.cov)
     n = mean.shape[0]
-    z = jnp.asarray(z, dtype=mean.dtype)
-    if z.ndim != 1:
-        raise ValueError(f"z must be a measurement vector of shape (k,), got {z.shape}")
-    k = z.shape[0]
+    model_mean: Vector = tuple(_entries.vector(mean, n, "mean")) if entries_model else mean
+    measured = jnp.stack(_entries.vector(z, _entries.length(z, "z"), "z")).astype(mean.dtype)
+    k = measured.shape[0]
     R = jnp.asarray(R, dtype=cov.dtype)
     _check_square("R", R, k)
-    H, residual = _linearize(mean, h, z, jacobian, angle_mask)
+    H_entries, residual_entries = _linearize(model_mean, h, measured, jacobian, angle_mask)
+    H = _entries.as_array(_entries.pack_matrix(mean, H_entries))
+    residual = jnp.stack(residual_entries)
     PHt = cov @ H.T
     S = _symmetric(H @ PHt + R)
     # K = P H^T S^-1, from S K^T = H P (S and P symmetric).
@@ -214,10 +279,10 @@ def update(
 
 def update_independent(
     state: EKFState,
-    h: Callable[[Array], Array],
-    z: Float[ArrayLike, " k"],
-    variances: Float[ArrayLike, " k"],
-    jacobian: Callable[[Array], Array] | Array | None = None,
+    h: Callable[[Vector], Vector],
+    z: Vector | Float[ArrayLike, " k"],
+    variances: Vector | Float[ArrayLike, " k"],
+    jacobian: Callable[[Vector], Matrix] | Matrix | None = None,
     angle_mask: Bool[ArrayLike, " k"] | None = None,
 ) -> EKFState:
     """`update` for measurement noise with independent components (R diagonal), folded in one
@@ -228,9 +293,9 @@ def update_independent(
     K = P h_i / s, m <- m + K (r_i - h_i (m - m0)), P <- P - (P h_i)(P h_i)^T / s. This is the
     joint update exactly (in exact arithmetic), with no matrix inverse; for a scalar measurement
     with its optimal gain the covariance step equals Joseph's form, and it stays symmetric
-    positive definite because s > h_i P h_i. Written with elementwise products, its reverse
-    pass under `vmap` on XLA:CPU took 16 ms against 29 ms for the joint 3x3 update (60 steps,
-    512 runs).
+    positive definite because s > h_i P h_i. Written out entry by entry, its reverse pass under
+    `vmap` on XLA:CPU took 16 ms against 29 ms for the joint 3x3 update (60 steps, 512 runs).
+    Every state size takes this entry-by-entry form; it costs O(k n^2) traced operations.
 
     Args:
         state: the prior belief.
@@ -249,23 +314,27 @@ def update_independent(
         >>> update_independent(prior, lambda x: x, jnp.ones(2), jnp.ones(2)).mean
         Array([0.5, 0.5], dtype=float64)
     """
-    mean, cov = state.mean, state.cov
-    z = jnp.asarray(z, dtype=mean.dtype)
-    variances = jnp.asarray(variances, dtype=cov.dtype)
-    if z.ndim != 1 or variances.shape != z.shape:
+    mean = state.mean
+    n = _entries.length(mean, "the mean")
+    k = _entries.length(z, "z")
+    if _entries.length(variances, "variances") != k:
         raise ValueError(
             "z and variances must be vectors of the same shape (k,), got "
-            f"{z.shape} and {variances.shape}"
+            f"{k} and {_entries.length(variances, 'variances')} entries"
         )
-    k = z.shape[0]
     H, residual = _linearize(mean, h, z, jacobian, angle_mask)
-    posterior = mean
+    P = _entries.matrix(state.cov, n, n, "the covariance")
+    dtype = jnp.result_type(P[0][0])
+    variance_entries = _entries.vector(variances, k, "variances", dtype)
+    prior = _entries.vector(mean, n, "the mean")
+    posterior = list(prior)
     for i in range(k):
         row = H[i]
-        cov_row = jnp.sum(cov * row[None, :], axis=1)
-        innovation_variance = jnp.sum(row * cov_row) + variances[i]
-        gain = cov_row / innovation_variance
-        innovation = residual[i] - jnp.sum(row * (posterior - mean))
-        posterior = posterior + gain * innovation
-        cov = _symmetric(cov - gain[:, None] * cov_row[None, :])
-    return EKFState(mean=posterior, cov=cov)
+        cov_row = [_entries.dot(P[j], row) for j in range(n)]
+        innovation_variance = _entries.dot(row, cov_row) + variance_entries[i]
+        shift = [a - b for a, b in zip(posterior, prior, strict=True)]
+        scaled = (residual[i] - _entries.dot(row, shift)) / innovation_variance
+        posterior = [m + c * scaled for m, c in zip(posterior, cov_row, strict=True)]
+        inverse = 1.0 / innovation_variance
+        P = _symmetric_entries(n, functools.partial(_downdate, P, cov_row, inverse))
+    return EKFState(mean=_entries.pack(mean, posterior), cov=_entries.pack_matrix(mean, P))

@@ -20,13 +20,22 @@ three clearances lie within τ of each other: the controller that follows ∇V n
 where the nearest obstacle changes or the clip engages, and simulated trajectories become
 differentiable functions of the design (an exact V makes single runs' costs jump, which stalls
 quasi-Newton line searches).
+
+Positions are arrays of shape (2,) or tuples of two scalars (`assay.blocks.entries`); a gradient
+comes back in the form of the position.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
+
+from assay.blocks import entries as _entries
+from assay.blocks.entries import Vector
 
 __all__ = [
     "navigation_gradient",
@@ -39,14 +48,8 @@ __all__ = [
 _UNROLLED_MAX = 32
 
 
-def _squared_norm(v: Array) -> Array:
-    """|v|^2 of a 2-vector as v0^2 + v1^2: a `jnp.sum` here became a YNNPACK reduction of its
-    own under `vmap` on XLA:CPU, outside the fused elementwise loop."""
-    return v[0] * v[0] + v[1] * v[1]
-
-
 def nearest_obstacle(
-    position: Float[Array, "2"], centers: Float[ArrayLike, "m 2"]
+    position: Vector, centers: Float[ArrayLike, "m 2"]
 ) -> tuple[Int[Array, ""], Float[Array, "2"]]:
     """The index of the obstacle centre nearest to `position` (first on ties) and that centre.
 
@@ -57,41 +60,68 @@ def nearest_obstacle(
         >>> int(index)
         1
     """
-    position = jnp.asarray(position)
-    centers = jnp.asarray(centers, dtype=position.dtype)
-    if centers.ndim != 2 or centers.shape[1] != 2 or centers.shape[0] < 1:
-        raise ValueError(
-            f"obstacle centers must have shape (m, 2) with m >= 1, got {centers.shape}"
-        )
-    if position.shape != (2,):
-        raise ValueError(f"position must have shape (2,), got {position.shape}")
-    dx = position[0] - centers[:, 0]
-    dy = position[1] - centers[:, 1]
-    squared = dx * dx + dy * dy
-    if centers.shape[0] > _UNROLLED_MAX:
-        index = jnp.argmin(squared)
-        return index, centers[index]
-    best, index = squared[0], jnp.zeros((), dtype=jnp.int32)
-    cx, cy = centers[0, 0], centers[0, 1]
-    for i in range(1, centers.shape[0]):
-        closer = squared[i] < best
-        best = jnp.where(closer, squared[i], best)
-        index = jnp.where(closer, i, index)
-        cx = jnp.where(closer, centers[i, 0], cx)
-        cy = jnp.where(closer, centers[i, 1], cy)
-    return index, jnp.stack([cx, cy])
+    x, y = _entries.vector(position, 2, "position")
+    return _nearest_center(x, y, _check_centers(centers, x.dtype))
+
+
+def _check_centers(centers: ArrayLike, dtype: Any) -> tuple[Array, list[tuple[Any, Any]]]:
+    """The centres as an array and as (x, y) pairs: Python floats where the centres are
+    constants, so that the unrolled passes trace no indexing operations."""
+    array = jnp.asarray(centers, dtype=dtype)
+    if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < 1:
+        raise ValueError(f"obstacle centers must have shape (m, 2) with m >= 1, got {array.shape}")
+    if isinstance(centers, jax.core.Tracer):
+        return array, [(array[i, 0], array[i, 1]) for i in range(array.shape[0])]
+    values = np.asarray(centers, dtype=np.float64)
+    return array, [(float(cx), float(cy)) for cx, cy in values]
+
+
+def _select(predicate: Array, on_true: Any, on_false: Any, dtype: Any) -> Array:
+    """`jnp.where` for scalars of one dtype, as a single primitive (no nested jit to trace)."""
+    return jax.lax.select(predicate, jnp.asarray(on_true, dtype), jnp.asarray(on_false, dtype))
+
+
+def _nearest_center(
+    x: Array, y: Array, centers: tuple[Array, list[tuple[Any, Any]]]
+) -> tuple[Array, Array]:
+    array, pairs = centers
+    if len(pairs) > _UNROLLED_MAX:
+        dx, dy = x - array[:, 0], y - array[:, 1]
+        index = jnp.argmin(dx * dx + dy * dy)
+        return index, array[index]
+
+    def squared(i: int) -> Array:
+        dx, dy = x - pairs[i][0], y - pairs[i][1]
+        return dx * dx + dy * dy
+
+    dtype = x.dtype
+    best, index = squared(0), jnp.zeros((), dtype=jnp.int32)
+    cx, cy = pairs[0]
+    for i in range(1, len(pairs)):
+        distance = squared(i)
+        closer = distance < best
+        best = _select(closer, distance, best, dtype)
+        index = _select(closer, i, index, jnp.int32)
+        cx = _select(closer, pairs[i][0], cx, dtype)
+        cy = _select(closer, pairs[i][1], cy, dtype)
+    return index, jnp.stack([jnp.asarray(cx, dtype), jnp.asarray(cy, dtype)])
 
 
 def _nearest(
-    position: Array, centers: Array, radius: ArrayLike, clearance_min: float
-) -> tuple[Array, Array, Array]:
-    """(clipped clearance d, offset p - o*, whether d was clipped) for the nearest obstacle."""
-    _, center = nearest_obstacle(position, centers)
-    offset = position - center
-    radius = jnp.asarray(radius, dtype=position.dtype)
-    raw = _squared_norm(offset) - radius * radius
+    x: Array,
+    y: Array,
+    centers: tuple[Array, list[tuple[Any, Any]]],
+    radius: ArrayLike,
+    clearance_min: float,
+) -> tuple[Array, Array, Array, Array]:
+    """(clipped clearance d, offset p - o* as x and y, whether d was clipped) for the nearest
+    obstacle."""
+    _, center = _nearest_center(x, y, centers)
+    offset_x, offset_y = x - center[0], y - center[1]
+    radius = jnp.asarray(radius, dtype=x.dtype)
+    raw = offset_x * offset_x + offset_y * offset_y - radius * radius
     clipped = raw <= clearance_min
-    return jnp.where(clipped, clearance_min, raw), offset, clipped
+    return _select(clipped, clearance_min, raw, x.dtype), offset_x, offset_y, clipped
 
 
 def _blend(a: Array, b: Array, width: float) -> tuple[Array, Array]:
@@ -101,14 +131,20 @@ def _blend(a: Array, b: Array, width: float) -> tuple[Array, Array]:
     to min(a, b) where |a - b| >= width, below it by at most width / 4, and continuously
     differentiable.
     """
-    weight = jnp.clip(0.5 + (b - a) / (2.0 * width), 0.0, 1.0)
+    weight = jnp.minimum(jnp.maximum(0.5 + (b - a) / (2.0 * width), 0.0), 1.0)
     return weight * a + (1.0 - weight) * b - width * weight * (1.0 - weight), weight
 
 
 def _smooth_clearance(
-    position: Array, centers: Array, radius: ArrayLike, clearance_min: float, smoothing: float
-) -> tuple[Array, Array]:
-    """d_τ(p) and its gradient ∂d_τ/∂p: the smooth minimum of the two smallest clearances.
+    x: Array,
+    y: Array,
+    centers: tuple[Array, list[tuple[Any, Any]]],
+    radius: ArrayLike,
+    clearance_min: float,
+    smoothing: float,
+) -> tuple[Array, Array, Array]:
+    """d_τ(p) and its gradient ∂d_τ/∂p (as x and y): the smooth minimum of the two smallest
+    clearances.
 
     One pass over the obstacles keeps the nearest and the second-nearest (strict comparisons,
     as in `nearest_obstacle`); their clearances |p - o|^2 - r^2 are blended with the polynomial
@@ -122,43 +158,50 @@ def _smooth_clearance(
     # so that the backward pass runs through two obstacles, not through the selection chain
     # (selecting the offsets themselves made value and gradient 2.8x slower). Scalar components
     # rather than (m, 2) arrays: under vmap XLA fuses the pass into one loop.
-    x, y = jax.lax.stop_gradient(position[0]), jax.lax.stop_gradient(position[1])
+    fixed_x, fixed_y = jax.lax.stop_gradient(x), jax.lax.stop_gradient(y)
+
+    _, pairs = centers
+    dtype = x.dtype
 
     def squared(i: int) -> Array:
-        dx, dy = x - centers[i, 0], y - centers[i, 1]
+        dx, dy = fixed_x - pairs[i][0], fixed_y - pairs[i][1]
         return dx * dx + dy * dy
 
-    best, bx, by = squared(0), centers[0, 0], centers[0, 1]
-    if centers.shape[0] == 1:
+    def select(predicate: Array, on_true: Any, on_false: Any) -> Array:
+        return _select(predicate, on_true, on_false, dtype)
+
+    best, (bx, by) = squared(0), pairs[0]
+    if len(pairs) == 1:
         second, sx, sy = best, bx, by
     else:
-        second, sx, sy = squared(1), centers[1, 0], centers[1, 1]
+        second, (sx, sy) = squared(1), pairs[1]
         swap = second < best
-        best, second = jnp.where(swap, second, best), jnp.where(swap, best, second)
-        bx, sx = jnp.where(swap, sx, bx), jnp.where(swap, bx, sx)
-        by, sy = jnp.where(swap, sy, by), jnp.where(swap, by, sy)
-    for i in range(2, centers.shape[0]):
+        best, second = select(swap, second, best), select(swap, best, second)
+        bx, sx = select(swap, sx, bx), select(swap, bx, sx)
+        by, sy = select(swap, sy, by), select(swap, by, sy)
+    for i in range(2, len(pairs)):
         distance = squared(i)
         first = distance < best
         runner_up = distance < second
-        second = jnp.where(first, best, jnp.where(runner_up, distance, second))
-        sx = jnp.where(first, bx, jnp.where(runner_up, centers[i, 0], sx))
-        sy = jnp.where(first, by, jnp.where(runner_up, centers[i, 1], sy))
-        best = jnp.where(first, distance, best)
-        bx = jnp.where(first, centers[i, 0], bx)
-        by = jnp.where(first, centers[i, 1], by)
-    radius_squared = jnp.asarray(radius, dtype=position.dtype) ** 2
-    to_nearest = position - jnp.stack([bx, by])
-    to_second = position - jnp.stack([sx, sy])
-    nearest = _squared_norm(to_nearest) - radius_squared
-    if centers.shape[0] > 1:
-        runner_up_clearance = _squared_norm(to_second) - radius_squared
+        second = select(first, best, select(runner_up, distance, second))
+        sx = select(first, bx, select(runner_up, pairs[i][0], sx))
+        sy = select(first, by, select(runner_up, pairs[i][1], sy))
+        best = select(first, distance, best)
+        bx = select(first, pairs[i][0], bx)
+        by = select(first, pairs[i][1], by)
+    radius_squared = jnp.asarray(radius, dtype=x.dtype) ** 2
+    nearest_x, nearest_y = x - bx, y - by
+    nearest = nearest_x * nearest_x + nearest_y * nearest_y - radius_squared
+    if len(pairs) > 1:
+        second_x, second_y = x - sx, y - sy
+        runner_up_clearance = second_x * second_x + second_y * second_y - radius_squared
         nearest, weight = _blend(nearest, runner_up_clearance, smoothing)
-        gradient = 2.0 * (weight * to_nearest + (1.0 - weight) * to_second)
+        gradient_x = 2.0 * (weight * nearest_x + (1.0 - weight) * second_x)
+        gradient_y = 2.0 * (weight * nearest_y + (1.0 - weight) * second_y)
     else:
-        gradient = 2.0 * to_nearest
-    negated, weight = _blend(-nearest, jnp.asarray(-clearance_min, position.dtype), smoothing)
-    return -negated, weight * gradient
+        gradient_x, gradient_y = 2.0 * nearest_x, 2.0 * nearest_y
+    negated, weight = _blend(-nearest, jnp.asarray(-clearance_min, x.dtype), smoothing)
+    return -negated, weight * gradient_x, weight * gradient_y
 
 
 def _check_smoothing(smoothing: float) -> None:
@@ -167,7 +210,7 @@ def _check_smoothing(smoothing: float) -> None:
 
 
 def navigation_value(
-    position: Float[Array, "2"],
+    position: Vector,
     centers: Float[ArrayLike, "m 2"],
     radius: float,
     goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
@@ -183,20 +226,13 @@ def navigation_value(
         >>> float(navigation_value(jnp.array([1.0, 0.0]), jnp.array([[3.0, 0.0]]), 1.0))
         2.0166...
     """
-    _check_smoothing(smoothing)
-    position = jnp.asarray(position)
-    goal = jnp.asarray(goal, dtype=position.dtype)
-    centers = jnp.asarray(centers, dtype=position.dtype)
-    if smoothing > 0:
-        clearance, _ = _smooth_clearance(position, centers, radius, clearance_min, smoothing)
-    else:
-        clearance, _, _ = _nearest(position, centers, radius, clearance_min)
-    to_goal = position - goal
-    return attraction * _squared_norm(to_goal) + barrier / clearance
+    return navigation_value_and_gradient(
+        position, centers, radius, goal, attraction, barrier, clearance_min, smoothing
+    )[0]
 
 
 def navigation_value_and_gradient(
-    position: Float[Array, "2"],
+    position: Vector,
     centers: Float[ArrayLike, "m 2"],
     radius: float,
     goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
@@ -204,7 +240,7 @@ def navigation_value_and_gradient(
     barrier: float = 0.05,
     clearance_min: float = 0.005,
     smoothing: float = 0.0,
-) -> tuple[Float[Array, ""], Float[Array, "2"]]:
+) -> tuple[Float[Array, ""], Vector]:
     """V(p) and its analytic gradient ∇V(p) (for the exact V, zero barrier gradient where the
     clip is active).
 
@@ -218,28 +254,30 @@ def navigation_value_and_gradient(
         (2,)
     """
     _check_smoothing(smoothing)
-    position = jnp.asarray(position)
-    goal = jnp.asarray(goal, dtype=position.dtype)
-    to_goal = position - goal
+    x, y = _entries.vector(position, 2, "position")
+    goal_x, goal_y = _entries.vector(jnp.asarray(goal, dtype=x.dtype), 2, "goal")
+    obstacles = _check_centers(centers, x.dtype)
+    to_goal_x, to_goal_y = x - goal_x, y - goal_y
+    attracting = attraction * (to_goal_x * to_goal_x + to_goal_y * to_goal_y)
     if smoothing > 0:
-        centers = jnp.asarray(centers, dtype=position.dtype)
-        clearance, clearance_gradient = _smooth_clearance(
-            position, centers, radius, clearance_min, smoothing
+        clearance, slope_x, slope_y = _smooth_clearance(
+            x, y, obstacles, radius, clearance_min, smoothing
         )
-        value = attraction * _squared_norm(to_goal) + barrier / clearance
-        gradient = 2.0 * attraction * to_goal - barrier / (clearance * clearance) * (
-            clearance_gradient
-        )
-        return value, gradient
-    clearance, offset, clipped = _nearest(position, jnp.asarray(centers), radius, clearance_min)
-    value = attraction * _squared_norm(to_goal) + barrier / clearance
-    barrier_slope = jnp.where(clipped, 0.0, -barrier / (clearance * clearance))
-    gradient = 2.0 * attraction * to_goal + barrier_slope * 2.0 * offset
-    return value, gradient
+        barrier_slope = -barrier / (clearance * clearance)
+    else:
+        clearance, offset_x, offset_y, clipped = _nearest(x, y, obstacles, radius, clearance_min)
+        barrier_slope = _select(clipped, 0.0, -barrier / (clearance * clearance), x.dtype)
+        slope_x, slope_y = 2.0 * offset_x, 2.0 * offset_y
+    value = attracting + barrier / clearance
+    gradient = [
+        2.0 * attraction * to_goal_x + barrier_slope * slope_x,
+        2.0 * attraction * to_goal_y + barrier_slope * slope_y,
+    ]
+    return value, _entries.pack(position, gradient)
 
 
 def navigation_gradient(
-    position: Float[Array, "2"],
+    position: Vector,
     centers: Float[ArrayLike, "m 2"],
     radius: float,
     goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
@@ -247,7 +285,7 @@ def navigation_gradient(
     barrier: float = 0.05,
     clearance_min: float = 0.005,
     smoothing: float = 0.0,
-) -> Float[Array, "2"]:
+) -> Vector:
     """∇V(p), as in `navigation_value_and_gradient`.
 
     Example:

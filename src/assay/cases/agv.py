@@ -32,7 +32,8 @@ import numpyro.distributions as dist
 from jaxtyping import Array, Float
 
 from assay._types import Design, Exogenous
-from assay.blocks import control, dynamics, ekf, navigation, sensing
+from assay.blocks import control, dynamics, ekf, entries, navigation, sensing
+from assay.blocks.entries import Matrix, Vector
 from assay.distributions import SinglePrecisionNormal
 from assay.problem import DesignProblem
 
@@ -95,6 +96,7 @@ PAPER_OPTIMUM = np.array([2.535, 0.0931, -1.695, -1.0, 0.0, -0.828])
 LOWER = np.array([-np.inf, -np.inf, -3.0, -1.0, -3.0, -1.0])
 UPPER = np.array([np.inf, np.inf, 0.0, 1.0, 0.0, 1.0])
 _ANGLE_MASK = np.array([True, False, False])
+_MEASUREMENT_VARIANCES = np.diag(MEASUREMENT_COVARIANCE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,20 +162,24 @@ class AGVTrace(eqx.Module):
 
 
 class _Carry(eqx.Module):
-    state: Float[Array, "3"]
+    state: Vector
     belief: ekf.EKFState
 
 
-def _unpack(theta: Float[Array, "6"]) -> tuple[Array, Array, Array]:
-    theta = jnp.asarray(theta)
-    if theta.shape != (6,):
-        raise ValueError(
-            f"an AGV design is [k_p, v_scale, b1x, b1y, b2x, b2y] of shape (6,), got {theta.shape}"
-        )
-    return theta[0], theta[1], theta[2:].reshape(2, 2)
+def _unpack(theta: Vector) -> tuple[Array, Array, tuple[tuple[Array, Array], ...]]:
+    """k_p, v_scale and the beacons ((b1x, b1y), (b2x, b2y)) of a design (array or entries)."""
+    if not entries.is_entries(theta):
+        theta = jnp.asarray(theta)
+        if theta.shape != (6,):
+            raise ValueError(
+                "an AGV design is [k_p, v_scale, b1x, b1y, b2x, b2y] of shape (6,), got "
+                f"{theta.shape}"
+            )
+    k_p, v_scale, b1x, b1y, b2x, b2y = entries.vector(theta, 6, "an AGV design")
+    return k_p, v_scale, ((b1x, b1y), (b2x, b2y))
 
 
-def _navigation(position: Array, smoothing: float) -> tuple[Array, Array]:
+def _navigation(position: Vector, smoothing: float) -> tuple[Array, Vector]:
     return navigation.navigation_value_and_gradient(
         position,
         OBSTACLES,
@@ -192,21 +198,27 @@ def _navigation_field(points: Float[Array, "n 2"], smoothing: float) -> Float[Ar
     return jax.vmap(lambda p: _navigation(p, smoothing)[0])(points)
 
 
-def initial_carry(initial_state: Float[Array, "3"]) -> _Carry:
+def initial_carry(initial_state: Vector) -> _Carry:
     """The simulation state before the first step: true state and the EKF's prior N(q̄0, P0).
+
+    The carry takes the form of `initial_state`: arrays, or tuples of scalar entries (the form
+    `simulate` uses, see `assay.blocks.entries`).
 
     Example:
         >>> import jax.numpy as jnp
         >>> initial_carry(jnp.array([-2.2, 0.5, 0.0])).belief.cov.shape
         (3, 3)
     """
-    initial_state = jnp.asarray(initial_state)
-    dtype = initial_state.dtype
-    belief = ekf.init(jnp.asarray(INITIAL_MEAN, dtype), jnp.asarray(INITIAL_COVARIANCE, dtype))
-    return _Carry(state=initial_state, belief=belief)
+    state = entries.vector(initial_state, 3, "the initial state")
+    dtype = jnp.result_type(state[0])
+    mean = entries.pack(initial_state, entries.vector(INITIAL_MEAN, 3, "the mean", dtype))
+    covariance = entries.pack_matrix(
+        initial_state, entries.matrix(INITIAL_COVARIANCE, 3, 3, "P0", dtype)
+    )
+    return _Carry(state=entries.pack(initial_state, state), belief=ekf.init(mean, covariance))
 
 
-def measurement(theta: Float[Array, "6"], state: Float[Array, "3"]) -> Float[Array, "3"]:
+def measurement(theta: Vector, state: Vector) -> Vector:
     """The noise-free measurement [heading, |p - b1|^2, |p - b2|^2] of a state.
 
     Example:
@@ -215,12 +227,12 @@ def measurement(theta: Float[Array, "6"], state: Float[Array, "3"]) -> Float[Arr
         Array([0.5 , 1.  , 4.61], dtype=float64)
     """
     _, _, beacons = _unpack(theta)
-    return jnp.concatenate([sensing.compass(state), sensing.squared_ranges(state, beacons)])
+    return entries.concatenate([sensing.compass(state), sensing.squared_ranges(state, beacons)])
 
 
 def measurement_jacobian(
-    theta: Float[Array, "6"], mean: Float[Array, "3"], variant: str | Variant = "corrected"
-) -> Float[Array, "3 3"]:
+    theta: Vector, mean: Vector, variant: str | Variant = "corrected"
+) -> Matrix:
     """The measurement Jacobian the EKF uses at `mean`: exact, or the paper's scaled rows.
 
     Example:
@@ -230,18 +242,20 @@ def measurement_jacobian(
     """
     flags = _variant(variant)
     _, _, beacons = _unpack(theta)
-    range_rows = sensing.squared_range_jacobian(mean, beacons)
+    range_rows = entries.matrix(sensing.squared_range_jacobian(mean, beacons), 2, 3, "rows")
     if flags.scaled_range_jacobian:
-        range_rows = sensing.squared_ranges(mean, beacons)[:, None] * range_rows
-    return jnp.concatenate([sensing.compass_jacobian(mean), range_rows])
+        ranges = entries.vector(sensing.squared_ranges(mean, beacons), 2, "ranges")
+        range_rows = [[r * e for e in row] for r, row in zip(ranges, range_rows, strict=True)]
+    compass_row = entries.matrix(sensing.compass_jacobian(mean), 1, 3, "row")
+    return entries.pack_matrix(mean, compass_row + range_rows)
 
 
 def step(
-    theta: Float[Array, "6"],
+    theta: Vector,
     carry: _Carry,
-    noise: tuple[Float[Array, "3"], Float[Array, "3"]],
+    noise: tuple[Vector, Vector],
     variant: str | Variant = "corrected",
-) -> tuple[_Carry, tuple[Array, Array, Array, Array, Array]]:
+) -> tuple[_Carry, tuple[Vector, Vector, Matrix, Array, Vector]]:
     """One simulation step: navigate and control on the estimate, move, predict, measure, update.
 
     Args:
@@ -263,9 +277,6 @@ def step(
     flags = _variant(variant)
     k_p, v_scale, _ = _unpack(theta)
     actuation_noise, measurement_noise = noise
-    dtype = carry.state.dtype
-    Q = jnp.asarray(PROCESS_COVARIANCE, dtype)
-    R = jnp.asarray(MEASUREMENT_COVARIANCE, dtype)
 
     belief = carry.belief
     _, gradient = _navigation(belief.mean[:2], flags.navigation_smoothing)
@@ -276,22 +287,26 @@ def step(
         belief,
         lambda q, u: dynamics.dubins_step(q, u, DT),
         u,
-        Q,
+        PROCESS_COVARIANCE,
         jacobian=lambda q, u: dynamics.dubins_jacobian(q, u, DT),
     )
 
-    def measure(q: Array) -> Array:
+    def measure(q: Vector) -> Vector:
         return measurement(theta, q)
 
     measured = carry.state if flags.measure_before_step else new_state
-    z = measure(measured) + measurement_noise
+    clean = entries.vector(measure(measured), 3, "the measurement")
+    noisy = [
+        a + b for a, b in zip(clean, entries.vector(measurement_noise, 3, "noise"), strict=True)
+    ]
+    z = entries.pack(measured, noisy)
     H = measurement_jacobian(theta, belief.mean, flags)
     # R is diagonal: fold the three components in one at a time (no 3x3 inverse).
     belief = ekf.update_independent(
         belief,
         measure,
         z,
-        jnp.diagonal(R),
+        _MEASUREMENT_VARIANCES,
         jacobian=H,
         angle_mask=_ANGLE_MASK if flags.wrap_angles else None,
     )
@@ -324,6 +339,7 @@ def simulate(
     flags = _variant(variant)
     theta = jnp.asarray(theta)
     dtype = theta.dtype
+    _unpack(theta)
     noise = (
         jnp.asarray(phi["actuation_noise"], dtype),
         jnp.asarray(phi["measurement_noise"], dtype),
@@ -333,23 +349,71 @@ def simulate(
             f"actuation_noise and measurement_noise must have shape ({STEPS}, 3), got "
             f"{noise[0].shape} and {noise[1].shape}"
         )
-    carry = initial_carry(jnp.asarray(phi["initial_state"], dtype))
+    initial_state = jnp.asarray(phi["initial_state"], dtype)
+    # The scan carries every scalar of the state as its own array (`assay.blocks.entries`):
+    # under vmap each is one contiguous vector over the batch, and XLA:CPU fuses the step into
+    # elementwise loops; with (batch, 3) arrays it ran 2.4x slower (value and gradient 2.7x).
+    carry = initial_carry(tuple(entries.vector(initial_state, 3, "initial_state")))
+    columns = tuple(tuple(n[:, i] for i in range(3)) for n in noise)
+    # The design's entries are taken out once, before the loop: indexing the (batched) design
+    # inside the step made every step's reverse pass pad its gradient contributions back into
+    # the design's shape, which XLA fused into copies of the whole reverse step (20x slower).
+    design = tuple(entries.vector(theta, 6, "theta"))
+
     # Rematerialize each step in the backward pass: saving only the carry per step, rather than
     # every intermediate, halved value-and-gradient time (fewer stacked residual buffers).
-    body = jax.checkpoint(lambda c, n: step(theta, c, n, flags))
-    _, (states, estimates, covariances, values, controls) = jax.lax.scan(body, carry, noise)
+    # The loop carries and returns only the covariance's upper triangle (6 of 9 entries).
+    def body(packed: Any, step_noise: Any) -> tuple[Any, Any]:
+        new_carry, out = step(design, _unpack_carry(packed), step_noise, flags)
+        state, mean, cov, value, control = out
+        return _pack_carry(new_carry), (state, mean, _upper(cov), value, control)
+
+    _, (states, estimates, upper, values, controls) = jax.lax.scan(
+        jax.checkpoint(body), _pack_carry(carry), columns
+    )
+    covariances = _from_upper(upper)
     first_value, _ = _navigation(carry.state[:2], flags.navigation_smoothing)
 
-    def prepend(first: Array, rest: Array) -> Array:
-        return jnp.concatenate([first[None], rest])
+    def prepend(first: Any, rest: Any) -> Array:
+        return jnp.concatenate([jnp.asarray(first)[None], _stacked(rest)])
 
     return AGVTrace(
         states=prepend(carry.state, states),
         estimates=prepend(carry.belief.mean, estimates),
         covariances=prepend(carry.belief.cov, covariances),
         values=prepend(first_value, values),
-        controls=controls,
+        controls=_stacked(controls),
     )
+
+
+_UPPER = [(i, j) for i in range(3) for j in range(i, 3)]
+
+
+def _upper(matrix: Any) -> tuple[Any, ...]:
+    return tuple(matrix[i][j] for i, j in _UPPER)
+
+
+def _from_upper(upper: tuple[Any, ...]) -> tuple[tuple[Any, ...], ...]:
+    lookup = {}
+    for entry, (i, j) in zip(upper, _UPPER, strict=True):
+        lookup[i, j] = lookup[j, i] = entry
+    return tuple(tuple(lookup[i, j] for j in range(3)) for i in range(3))
+
+
+def _pack_carry(carry: _Carry) -> tuple[Any, Any, Any]:
+    return carry.state, carry.belief.mean, _upper(carry.belief.cov)
+
+
+def _unpack_carry(packed: tuple[Any, Any, Any]) -> _Carry:
+    state, mean, upper = packed
+    return _Carry(state=state, belief=ekf.EKFState(mean=mean, cov=_from_upper(upper)))
+
+
+def _stacked(per_step: Any) -> Array:
+    """Outputs of the scan in the tuple form (entries of shape (T,)) as one (T, ...) array."""
+    if not entries.is_entries(per_step):
+        return per_step
+    return jnp.stack([_stacked(entry) for entry in per_step], axis=1)
 
 
 def cost(trace: AGVTrace) -> Float[Array, ""]:

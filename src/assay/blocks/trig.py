@@ -1,0 +1,96 @@
+"""Sine and cosine together, vectorizable in float64 on XLA:CPU.
+
+XLA:CPU evaluates float64 `sin` and `cos` by calling the C library once per element; in the AGV
+simulation these calls took a quarter of the time. `sincos` computes both from one range
+reduction and two polynomials written in `jax.numpy`, which XLA fuses and vectorizes with the
+surrounding arithmetic. Other dtypes use `jnp.sin` and `jnp.cos`, which XLA already vectorizes.
+
+The float64 algorithm is the classic one of fdlibm: reduce x = k·π/2 + r with |r| <= π/4, π/2
+split in a 33-bit head (so k·head is exact for |k| < 2^20) and a tail; evaluate the minimax
+polynomials of sin and cos on r (fdlibm's published coefficients); pick and negate by k mod 4.
+The result is within 1 ulp of the correctly rounded value for |x| up to about 10^6; beyond, the
+absolute error grows like |x|·2^-53, the size of the rounding of x itself. The derivative is
+defined exactly (d sin = cos dx, d cos = -sin dx) rather than by differentiating the polynomials.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+__all__ = ["sincos"]
+
+_SIN = (
+    -1.66666666666666324348e-01,
+    8.33333333332248946124e-03,
+    -1.98412698298579493134e-04,
+    2.75573137070700676789e-06,
+    -2.50507602534068634195e-08,
+    1.58969099521155010221e-10,
+)
+_COS = (
+    4.16666666666666019037e-02,
+    -1.38888888888741095749e-03,
+    2.48015872894767294178e-05,
+    -2.75573143513906633035e-07,
+    2.08757232129817482790e-09,
+    -1.13596475577881948265e-11,
+)
+_HALF_PI_HEAD = 1.57079632673412561417e00
+_HALF_PI_TAIL = 6.07710050650619224932e-11
+
+
+def _horner(z: Array, coefficients: tuple[float, ...]) -> Array:
+    total = jnp.full_like(z, coefficients[-1])
+    for c in reversed(coefficients[:-1]):
+        total = c + z * total
+    return total
+
+
+def _float64_sincos(x: Array) -> tuple[Array, Array]:
+    k = jnp.round(x * (2.0 / np.pi))
+    r = (x - k * _HALF_PI_HEAD) - k * _HALF_PI_TAIL
+    z = r * r
+    sine = r + (z * r) * _horner(z, _SIN)
+    half = 0.5 * z
+    w = 1.0 - half
+    cosine = w + (((1.0 - w) - half) + z * (z * _horner(z, _COS)))
+    quadrant = jnp.remainder(k, 4.0)
+    odd = (quadrant == 1.0) | (quadrant == 3.0)
+    s, c = jnp.where(odd, cosine, sine), jnp.where(odd, sine, cosine)
+    return jnp.where(quadrant >= 2.0, -s, s), jnp.where(
+        (quadrant == 1.0) | (quadrant == 2.0), -c, c
+    )
+
+
+@jax.custom_jvp
+def _sincos(x: Array) -> tuple[Array, Array]:
+    if x.dtype == jnp.float64:
+        return _float64_sincos(x)
+    return jnp.sin(x), jnp.cos(x)
+
+
+@_sincos.defjvp
+def _sincos_jvp(
+    primals: tuple[Array], tangents: tuple[Array]
+) -> tuple[tuple[Array, Array], tuple[Array, Array]]:
+    (x,), (dx,) = primals, tangents
+    sine, cosine = _sincos(x)
+    return (sine, cosine), (cosine * dx, -sine * dx)
+
+
+def sincos(x: Float[ArrayLike, "..."]) -> tuple[Float[Array, "..."], Float[Array, "..."]]:
+    """(sin x, cos x), elementwise.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> s, c = sincos(jnp.array([0.0, jnp.pi / 2]))
+        >>> s.round(12), c.round(12)
+        (Array([0., 1.], dtype=float64), Array([1., 0.], dtype=float64))
+    """
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    return _sincos(x)
