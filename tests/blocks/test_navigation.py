@@ -154,3 +154,24 @@ def test_smoothed_function_with_one_obstacle_is_the_smoothly_clipped_barrier():
     np.testing.assert_allclose(
         gradient, jax.grad(navigation_value)(position, centers, 0.2, smoothing=0.01), rtol=1e-12
     )
+
+
+def test_selected_obstacles_can_be_saved_instead_of_recomputed():
+    from assay.blocks.navigation import SELECTED_OBSTACLES, navigation_value_and_gradient
+
+    centers = np.array([[-1.0, 0.5], [-0.5, -0.2], [0.3, 0.4]])
+
+    def total(position, smoothing):
+        value, gradient = navigation_value_and_gradient(position, centers, 0.2, smoothing=smoothing)
+        return value + gradient[0]
+
+    policy = jax.checkpoint_policies.save_only_these_names(SELECTED_OBSTACLES)
+    position = jnp.array([-0.8, 0.1])
+    for smoothing in (0.0, 0.01):
+        saved = jax.checkpoint(lambda p, s=smoothing: total(p, s), policy=policy)
+        assert SELECTED_OBSTACLES in str(jax.make_jaxpr(jax.grad(saved))(position))
+        np.testing.assert_allclose(
+            jax.grad(saved)(position),
+            jax.grad(lambda p, s=smoothing: total(p, s))(position),
+            rtol=1e-14,
+        )

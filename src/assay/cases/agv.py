@@ -360,8 +360,8 @@ def simulate(
     # the design's shape, which XLA fused into copies of the whole reverse step (20x slower).
     design = tuple(entries.vector(theta, 6, "theta"))
 
-    # Rematerialize each step in the backward pass: saving only the carry per step, rather than
-    # every intermediate, halved value-and-gradient time (fewer stacked residual buffers).
+    # Rematerialize each step in the backward pass: saving only the carry (and the selected
+    # obstacles) per step, rather than every intermediate, halved value-and-gradient time.
     # The loop carries and returns only the covariance's upper triangle (6 of 9 entries).
     def body(packed: Any, step_noise: Any) -> tuple[Any, Any]:
         new_carry, out = step(design, _unpack_carry(packed), step_noise, flags)
@@ -369,7 +369,7 @@ def simulate(
         return _pack_carry(new_carry), (state, mean, _upper(cov), value, control)
 
     _, (states, estimates, upper, values, controls) = jax.lax.scan(
-        jax.checkpoint(body), _pack_carry(carry), columns
+        jax.checkpoint(body, policy=_SAVE_OBSTACLES), _pack_carry(carry), columns
     )
     covariances = _from_upper(upper)
     first_value, _ = _navigation(carry.state[:2], flags.navigation_smoothing)
@@ -386,6 +386,7 @@ def simulate(
     )
 
 
+_SAVE_OBSTACLES = jax.checkpoint_policies.save_only_these_names(navigation.SELECTED_OBSTACLES)
 _UPPER = [(i, j) for i in range(3) for j in range(i, 3)]
 
 
