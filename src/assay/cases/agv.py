@@ -339,7 +339,6 @@ def simulate(
     flags = _variant(variant)
     theta = jnp.asarray(theta)
     dtype = theta.dtype
-    _unpack(theta)
     noise = (
         jnp.asarray(phi["actuation_noise"], dtype),
         jnp.asarray(phi["measurement_noise"], dtype),
@@ -352,13 +351,14 @@ def simulate(
     initial_state = jnp.asarray(phi["initial_state"], dtype)
     # The scan carries every scalar of the state as its own array (`assay.blocks.entries`):
     # under vmap each is one contiguous vector over the batch, and XLA:CPU fuses the step into
-    # elementwise loops; with (batch, 3) arrays it ran 2.4x slower (value and gradient 2.7x).
+    # elementwise loops; with (batch, 3) arrays (and libm's sine and cosine) it ran 1.7x slower
+    # forward and 2.6x slower in value and gradient.
     carry = initial_carry(tuple(entries.vector(initial_state, 3, "initial_state")))
     columns = tuple(tuple(n[:, i] for i in range(3)) for n in noise)
     # The design's entries are taken out once, before the loop: indexing the (batched) design
     # inside the step made every step's reverse pass pad its gradient contributions back into
     # the design's shape, which XLA fused into copies of the whole reverse step (20x slower).
-    design = tuple(entries.vector(theta, 6, "theta"))
+    design = tuple(entries.vector(theta, 6, "an AGV design [k_p, v_scale, b1x, b1y, b2x, b2y]"))
 
     # Rematerialize each step in the backward pass: saving only the carry (and the selected
     # obstacles) per step, rather than every intermediate, halved value-and-gradient time.
