@@ -1,4 +1,5 @@
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -131,3 +132,49 @@ def test_a_configuration_with_an_unknown_precision_is_refused(tmp_path):
     path.write_text('case = "toy"\nprecision = "half"\n')
     with pytest.raises(ValueError, match='precision must be "double" or "single"'):
         RunConfig.from_toml(path)
+
+
+def test_an_interrupted_ablation_keeps_its_finished_runs_and_resumes(tmp_path, monkeypatch, caplog):
+    from assay.pipeline import ablate
+
+    config = RunConfig(case="toy", samples=64)
+    complete = ablate(config, tmp_path / "complete")
+    assert not (tmp_path / "complete" / "checkpoints").exists()
+
+    from assay.optimize import evaluator
+
+    real_save = evaluator.Evaluator.save
+    saves = []
+
+    def save_then_stop_in_the_second_run(self):
+        real_save(self)
+        if self._checkpoint is not None and self._checkpoint.exists():
+            saves.append(self._checkpoint)
+        # The FD run (the second) stops after its first checkpoint, mid-optimization.
+        if len(set(saves)) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluator.Evaluator, "save", save_then_stop_in_the_second_run)
+    with pytest.raises(KeyboardInterrupt):
+        ablate(config, tmp_path / "stopped")
+    assert saves[-1].parent == tmp_path / "stopped" / "checkpoints" and saves[-1].exists()
+    kept = json.loads((tmp_path / "stopped" / "ablation.json").read_text())["rows"]
+    assert [row["run"] for row in kept] == [complete[0]["run"]]
+
+    monkeypatch.setattr(evaluator.Evaluator, "save", real_save)
+    with caplog.at_level(logging.INFO, logger="assay"):
+        resumed = ablate(config, tmp_path / "stopped")
+    assert "1 of 3 runs resumed" in caplog.text
+    assert f"resuming from {saves[-1]}" in caplog.text
+    strip = [{k: v for k, v in row.items() if k != "wall_time"} for row in complete]
+    assert [{k: v for k, v in row.items() if k != "wall_time"} for row in resumed] == strip
+    assert resumed[0] == kept[0]
+    assert not (tmp_path / "stopped" / "checkpoints").exists()
+
+
+def test_an_ablation_of_another_configuration_starts_afresh(tmp_path):
+    from assay.pipeline import ablate
+
+    first = ablate(RunConfig(case="toy", samples=64), tmp_path)
+    second = ablate(RunConfig(case="toy", samples=32), tmp_path)
+    assert first[0]["mean"] != second[0]["mean"]

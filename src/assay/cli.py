@@ -235,11 +235,19 @@ def command_ablate(args: argparse.Namespace) -> int:
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}-ablation")
     executor = _executor(args)
-    if executor is None:
-        rows = ablate(config, out)
-    else:
-        with executor:
-            rows = ablate(config, out, executor=executor)
+    try:
+        if executor is None:
+            rows = ablate(config, out)
+        else:
+            with executor:
+                rows = ablate(config, out, executor=executor)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; finished runs are kept in {out}/ablation.json. Resume with the same "
+            f"command (--out {out})",
+            file=sys.stderr,
+        )
+        return 130
     print(
         table(
             [

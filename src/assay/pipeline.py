@@ -7,6 +7,8 @@ every run directory stores as `config.toml`, so a run can be reproduced from its
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
 import time
 import tomllib
@@ -329,6 +331,10 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
     """Re-solve with FD instead of AD, and with λ = 0 instead of λ, on the same sample set.
 
     The three optimizations are tasks of `executor` (None: one after another in this process).
+    Each finished run is added to `ablation.json` in `out` at once, and, in this process, each
+    run saves its evaluations after every iteration in `out/checkpoints/`: calling `ablate`
+    again with the same configuration (after Ctrl-C, say) keeps the finished runs and resumes
+    the unfinished one where it stopped. The checkpoints are removed once all three are done.
 
     Returns:
         One row per run (label, gradient, variance weight, mean, variance, wall time,
@@ -345,25 +351,38 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
         (f"FD, λ = {config.variance_weight:g}", "fd", config.variance_weight),
         ("AD, λ = 0", "ad", 0.0),
     ]
+    identity = config.to_toml()
+    path = out / "ablation.json"
+    finished = _finished_ablation_rows(path, identity)
+    if finished:
+        logger.info("ablation: %d of %d runs resumed from %s", len(finished), len(variants), path)
+    local = executor is None or isinstance(executor, LocalExecutor)
+    checkpoints = out / "checkpoints"
     settings = {
         "samples": config.samples,
         "method": config.method,
         "max_iterations": config.max_iterations,
     }
-    items = [
-        (
-            config.case,
-            config.options,
-            config.seed,
-            {**settings, "gradient": g, "variance_weight": w},
-        )
-        for _, g, w in variants
-    ]
-    for label, _, _ in variants:
+    todo = [variant for variant in variants if variant[0] not in finished]
+    items = []
+    for label, gradient, weight in todo:
         logger.info("ablation: %s", label)
-    results = (executor or LocalExecutor()).map(optimization_task, items)
-    rows = [
-        {
+        task_settings: dict[str, Any] = {
+            **settings,
+            "gradient": gradient,
+            "variance_weight": weight,
+        }
+        if local:
+            checkpoints.mkdir(exist_ok=True)
+            task_settings["checkpoint"] = checkpoints / _checkpoint_name(identity, label)
+        items.append((config.case, config.options, config.seed, task_settings))
+
+    def rows_in_order() -> list[dict[str, Any]]:
+        return [finished[label] for label, _, _ in variants if label in finished]
+
+    def keep(index: int, result: Any) -> None:
+        label, gradient, weight = todo[index]
+        finished[label] = {
             "run": label,
             "gradient": gradient,
             "variance_weight": weight,
@@ -374,7 +393,35 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
             "iterations": result.iterations,
             "status": result.status,
         }
-        for (label, gradient, weight), result in zip(variants, results, strict=True)
-    ]
-    atomic_write_json(out / "ablation.json", {"config": config.to_toml(), "rows": rows})
-    return rows
+        atomic_write_json(path, {"config": identity, "rows": rows_in_order()})
+
+    if items:
+        (executor or LocalExecutor()).map(optimization_task, items, keep)
+    for label, _, _ in variants:
+        (checkpoints / _checkpoint_name(identity, label)).unlink(missing_ok=True)
+    if checkpoints.is_dir() and not any(checkpoints.iterdir()):
+        checkpoints.rmdir()
+    return rows_in_order()
+
+
+def _checkpoint_name(identity: str, label: str) -> str:
+    """One checkpoint file per configuration and ablation run."""
+    digest = hashlib.sha256(f"{identity}\n{label}".encode()).hexdigest()[:12]
+    return f"ablation-{digest}.npz"
+
+
+def _finished_ablation_rows(path: Path, identity: str) -> dict[str, dict[str, Any]]:
+    """The rows of an earlier ablation with this configuration, by run label (none if the file
+    is absent or belongs to another configuration)."""
+    if not path.exists():
+        return {}
+    try:
+        saved = json.loads(path.read_text())
+        rows = saved["rows"]
+        same = saved["config"] == identity
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ValueError(f"cannot read {path}; delete it to start the ablation afresh") from None
+    if not same:
+        logger.info("ablation: %s belongs to another configuration; starting afresh", path)
+        return {}
+    return {row["run"]: row for row in rows}
