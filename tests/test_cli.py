@@ -135,3 +135,42 @@ def test_certify_in_single_precision(capsys, tmp_path):
     with pytest.raises(SystemExit) as stopped:
         run(capsys, "certify", "toy", "--precision", "half", *sizes)
     assert stopped.value.code == 2 and "invalid choice: 'half'" in capsys.readouterr().err
+
+
+def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypatch):
+    import importlib
+
+    study_module = importlib.import_module("assay.certify.coverage")
+
+    out = tmp_path / "coverage.json"
+    argv = ["--quiet", "coverage", "--parents", "gev0,normal", "--repetitions", "4"]
+    argv += ["--blocks", "30", "--block-size", "50", "--out", str(out)]
+    real_study = study_module.coverage_study
+    studied = []
+
+    def interrupted(parent, **kwargs):
+        studied.append(parent)
+        if parent == "normal":
+            raise KeyboardInterrupt
+        return real_study(parent, **kwargs)
+
+    monkeypatch.setattr(study_module, "coverage_study", interrupted)
+    status, _, err = run(capsys, *argv)
+    assert status == 130 and "the same command resumes" in err
+    assert list(json.loads(out.read_text())) == ["gev0"]
+
+    def counted(parent, **kwargs):
+        studied.append(parent)
+        return real_study(parent, **kwargs)
+
+    monkeypatch.setattr(study_module, "coverage_study", counted)
+    studied.clear()
+    status, stdout, _ = run(capsys, *argv)
+    assert status == 0 and studied == ["normal"]
+    saved = json.loads(out.read_text())
+    assert sorted(saved) == ["gev0", "normal"]
+    assert "gev0" in stdout and "normal" in stdout
+
+    studied.clear()
+    status, _, _ = run(capsys, *argv[:-2], "--seed", "1", "--out", str(out))
+    assert status == 0 and studied == ["gev0", "normal"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
+import json
 import logging
 import os
 import sys
@@ -413,31 +414,50 @@ def command_coverage(args: argparse.Namespace) -> int:
     unknown = sorted(set(parents) - set(PARENTS))
     if unknown:
         raise UsageError(f"unknown parent(s) {unknown}; choose from {sorted(PARENTS)}")
-    rows, results = [], {}
+    out = Path(args.out) if args.out else None
+    results = _stored_coverage(out)
     executor = _executor(args)
+    rows = []
     for index, parent in enumerate(parents):
-        result = coverage_study(
-            parent,
-            key=jax.random.fold_in(jax.random.key(args.seed), index),
-            block_size=args.block_size,
-            blocks=args.blocks,
-            repetitions=args.repetitions,
-            content=args.level,
-            confidence=args.level,
-            method=args.method,
-            executor=executor,
-        )
-        results[parent] = result.to_dict()
-        for rule, row in result.rules.items():
-            rows.append(
-                (
+        identity = {
+            "block_size": args.block_size,
+            "blocks": args.blocks,
+            "repetitions": args.repetitions,
+            "content": args.level,
+            "confidence": args.level,
+            "method": args.method,
+            "seed": args.seed,
+            "key_index": index,
+        }
+        stored = results.get(parent)
+        if stored is None or any(stored.get(k) != v for k, v in identity.items()):
+            try:
+                result = coverage_study(
                     parent,
-                    rule,
-                    row.fraction,
-                    f"[{row.ci_low:.3f}, {row.ci_high:.3f}]",
-                    row.absent,
-                    row.median_ratio,
+                    key=jax.random.fold_in(jax.random.key(args.seed), index),
+                    block_size=args.block_size,
+                    blocks=args.blocks,
+                    repetitions=args.repetitions,
+                    content=args.level,
+                    confidence=args.level,
+                    method=args.method,
+                    executor=executor,
                 )
+            except KeyboardInterrupt:
+                kept = (
+                    f"finished parents are kept in {out}; the same command resumes"
+                    if out
+                    else ("nothing was kept (give --out FILE to keep finished parents)")
+                )
+                print(f"interrupted; {kept}", file=sys.stderr)
+                return 130
+            results[parent] = {**result.to_dict(), "seed": args.seed, "key_index": index}
+            if out is not None:
+                atomic_write_json(out, results)
+        for rule, row in results[parent]["rules"].items():
+            interval = f"[{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
+            rows.append(
+                (parent, rule, row["fraction"], interval, row["absent"], row["median_ratio"])
             )
     print(
         table(
@@ -445,10 +465,23 @@ def command_coverage(args: argparse.Namespace) -> int:
             ("parent", "rule", "coverage", "95% interval", "absent", "median bound / truth"),
         )
     )
-    if args.out:
-        atomic_write_json(Path(args.out), results)
-        print(f"wrote {args.out}")
+    if out is not None:
+        print(f"wrote {out}")
     return 0
+
+
+def _stored_coverage(out: Path | None) -> dict[str, Any]:
+    """The parents a previous `assay coverage --out` finished (each checked against the
+    settings before it is reused)."""
+    if out is None or not out.exists():
+        return {}
+    try:
+        stored = json.loads(out.read_text())
+        if not isinstance(stored, dict):
+            raise ValueError
+    except (OSError, ValueError):
+        raise UsageError(f"cannot read {out}; delete it or choose another --out") from None
+    return stored
 
 
 def _seeds(text: str) -> list[int]:
@@ -469,17 +502,27 @@ def command_sweep(args: argparse.Namespace) -> int:
 
     seeds = _seeds(args.seeds)
     executor = _executor(args)
-    result = sweep(
-        args.case,
-        _problem_options(args),
-        seeds,
-        executor=executor,
-        samples=args.samples,
-        variance_weight=args.variance_weight,
-        method=args.method,
-        gradient=args.gradient,
-        max_iterations=args.max_iterations,
-    )
+    try:
+        result = sweep(
+            args.case,
+            _problem_options(args),
+            seeds,
+            executor=executor,
+            store=args.out,
+            samples=args.samples,
+            variance_weight=args.variance_weight,
+            method=args.method,
+            gradient=args.gradient,
+            max_iterations=args.max_iterations,
+        )
+    except KeyboardInterrupt:
+        kept = (
+            f"finished seeds are kept in {args.out}; the same command resumes"
+            if args.out
+            else ("nothing was kept (give --out FILE to keep finished seeds)")
+        )
+        print(f"interrupted; {kept}", file=sys.stderr)
+        return 130
     print(
         table(
             [
@@ -491,7 +534,7 @@ def command_sweep(args: argparse.Namespace) -> int:
     )
     print(f"best: seed {result.best.seed}; {len(seeds)} runs in {result.wall_time:.1f} s")
     if args.out:
-        atomic_write_json(Path(args.out), {"rows": result.table(), "executor": result.executor})
+        atomic_write_json(Path(args.out), result.to_dict())
         print(f"wrote {args.out}")
     return 0
 
@@ -634,7 +677,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_case(sweep)
     _add_optimize_options(sweep)
     sweep.add_argument("--seeds", default="0..9", help="a range 0..9 or a list 1,5,7")
-    sweep.add_argument("--out", help="write the table as JSON here")
+    sweep.add_argument(
+        "--out", help="write the table as JSON here, seed by seed (a rerun resumes from it)"
+    )
     _add_executor_options(sweep)
     sweep.set_defaults(handler=command_sweep)
 

@@ -9,14 +9,17 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
 
+from assay._io import atomic_write_json
 from assay._types import Design
 from assay.cases import load_problem
 from assay.certify.sampling import _check_problem_spec
@@ -92,7 +95,7 @@ class SweepResult:
 
     def table(self) -> list[dict[str, Any]]:
         """The rows as dicts (seed, objective, mean, variance, status, iterations, evaluations,
-        time, design as a flat list), ready for a CSV writer or a terminal table."""
+        time, design as a flat list, message), ready for a CSV writer or a terminal table."""
         return [
             {
                 "seed": row.seed,
@@ -104,16 +107,17 @@ class SweepResult:
                 "evaluations": row.evaluations,
                 "time": row.time,
                 "design": None if row.design is None else _flat(row.design),
+                "message": row.message,
             }
             for row in self.rows
         ]
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict."""
+        """A JSON-ready dict (what a sweep's `store` holds)."""
         return {
             "spec": self.spec,
-            "options": dict(self.options),
-            "settings": dict(self.settings),
+            "options": _identity(self.options),
+            "settings": _identity(self.settings),
             "executor": self.executor,
             "wall_time": self.wall_time,
             "rows": self.table(),
@@ -164,6 +168,7 @@ def sweep(
     seeds: Sequence[int],
     executor: Executor | None = None,
     progress: Callable[[int, int], Any] | None = None,
+    store: str | Path | None = None,
     **optimize_kwargs: Any,
 ) -> SweepResult:
     """Optimize the problem `spec` names once per seed and gather the results into one table.
@@ -175,6 +180,10 @@ def sweep(
         executor: `None` or `LocalExecutor()` runs the seeds here one after another; a
             `RayExecutor` runs one optimization per task on its workers.
         progress: `progress(done, total)` after each seed finishes (in finishing order).
+        store: a JSON file that holds the sweep as it goes: each finished seed is written at
+            once (atomically), and a later call with the same spec, options and optimize
+            arguments keeps the seeds found there and runs only the others. `None`: nothing
+            is written.
         **optimize_kwargs: arguments of `assay.optimize` shared by every run (`samples`,
             `variance_weight`, `method`, `max_iterations`, ...); `key`, `checkpoint` and
             `callback` are not allowed.
@@ -216,20 +225,83 @@ def sweep(
         executor = LocalExecutor()
     if not callable(getattr(executor, "map", None)):
         raise ValueError(f"executor must be None or an assay executor, got {executor!r}")
-    items = [(spec, options, int(seed), dict(optimize_kwargs)) for seed in seeds]
-    done = [0]
+    settings = dict(optimize_kwargs)
+    store_path = Path(store) if store is not None else None
+    finished = {} if store_path is None else _stored_rows(store_path, spec, options, settings)
+    finished = {seed: row for seed, row in finished.items() if seed in seeds}
+    todo = [int(seed) for seed in seeds if int(seed) not in finished]
+    items = [(spec, options, seed, settings) for seed in todo]
+    done = [len(finished)]
+    if progress is not None and finished:
+        progress(done[0], len(seeds))
+
+    def result() -> SweepResult:
+        return SweepResult(
+            spec=spec,
+            options=options,
+            rows=tuple(finished[int(seed)] for seed in seeds if int(seed) in finished),
+            settings=settings,
+            executor=executor.describe(),
+            wall_time=time.perf_counter() - began,
+        )
 
     def report(index: int, row: SweepRow) -> None:
+        finished[row.seed] = row
         done[0] += 1
+        if store_path is not None:
+            atomic_write_json(store_path, result().to_dict())
         if progress is not None:
-            progress(done[0], len(items))
+            progress(done[0], len(seeds))
 
-    rows = executor.map(optimization_task, items, report)
-    return SweepResult(
-        spec=spec,
-        options=options,
-        rows=tuple(rows),
-        settings=dict(optimize_kwargs),
-        executor=executor.describe(),
-        wall_time=time.perf_counter() - began,
-    )
+    executor.map(optimization_task, items, report)
+    return result()
+
+
+def _identity(settings: Mapping[str, Any]) -> Any:
+    return json.loads(json.dumps(dict(settings), sort_keys=True, default=repr))
+
+
+def _stored_rows(
+    path: Path, spec: str, options: Mapping[str, Any], settings: Mapping[str, Any]
+) -> dict[int, SweepRow]:
+    """The rows of an earlier sweep in `path` with the same problem and settings, by seed."""
+    if not path.exists():
+        return {}
+    try:
+        saved = json.loads(path.read_text())
+        same = (
+            saved["spec"] == spec
+            and saved["options"] == _identity(options)
+            and saved["settings"] == _identity(settings)
+        )
+        table = saved["rows"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ValueError(
+            f"cannot read the sweep store {path}; delete it or choose another path"
+        ) from None
+    if not same:
+        raise ValueError(
+            f"the sweep store {path} holds a sweep of another problem or other settings; "
+            "choose another path or delete it"
+        )
+    problem = load_problem(spec, **options)
+    rows = {}
+    for row in table:
+        design = row["design"]
+        rows[int(row["seed"])] = SweepRow(
+            seed=int(row["seed"]),
+            objective=float(row["objective"]),
+            mean=float(row["mean"]),
+            variance=float(row["variance"]),
+            status=row["status"],
+            iterations=int(row["iterations"]),
+            evaluations=int(row["evaluations"]),
+            time=float(row["time"]),
+            design=None
+            if design is None
+            else jax.tree_util.tree_map(
+                np.asarray, problem.unflatten(np.asarray(design, dtype=np.float64))
+            ),
+            message=row.get("message", ""),
+        )
+    return rows
