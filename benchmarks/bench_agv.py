@@ -5,8 +5,9 @@
 - FD / AD time for one gradient;
 - the whole `assay run agv` optimization (paper variant), compilation included (target < 15 s),
   and the compile time (target < 5 s);
-- block maxima of 1,000 x 1,000 simulations (target < 5 s on both cores); baseline: one device;
-  also in single precision (`precision="single"`).
+- block maxima of 1,000 x 1,000 simulations (target < 5 s on both cores), once the chunk is
+  compiled, and the chunk's compile time apart; baseline: one device; also in single precision
+  (`precision="single"`).
 
 One-device figures come from a child process, since the device count is fixed when JAX starts.
 """
@@ -14,6 +15,7 @@ One-device figures come from a child process, since the device count is fixed wh
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -43,15 +45,29 @@ def _gradient_figures() -> dict[str, float]:
     return figures
 
 
-def _maxima_seconds(blocks: int, precision: str = "double") -> float:
+def _maxima_seconds(blocks: int, precision: str = "double") -> tuple[float, float]:
+    """(seconds for `blocks` blocks of 1,000 once compiled, seconds to compile the chunk).
+
+    The warm-up runs enough blocks for the same chunk plan as the timed run, so that the timed
+    run reuses its compiled chunk (checked), and its first chunk's time gives the compile time.
+    """
     problem = agv.problem("corrected")
     design = problem.design
     key = jax.random.key(0)
     runs = dict(key=key, metric="max_estimation_error", block_size=1000, precision=precision)
-    block_maxima(problem, design, blocks=4, **runs)
+    warm = block_maxima(problem, design, blocks=min(blocks, 64), start=blocks, **runs)
     started = time.perf_counter()
-    block_maxima(problem, design, blocks=blocks, **runs)
-    return time.perf_counter() - started
+    timed = block_maxima(problem, design, blocks=blocks, **runs)
+    elapsed = time.perf_counter() - started
+    if timed.chunk_blocks != warm.chunk_blocks:
+        raise RuntimeError(
+            f"the warm-up planned chunks of {warm.chunk_blocks} blocks and the timed run "
+            f"{timed.chunk_blocks}: the timed run would include a compilation"
+        )
+    chunks = -(-warm.blocks // warm.chunk_blocks)
+    first = warm.timings["first_chunk"]
+    later = (warm.timings["sampling"] - first) / (chunks - 1) if chunks > 1 else math.nan
+    return elapsed, first - later
 
 
 def _one_device_figures() -> dict[str, float]:
@@ -60,7 +76,7 @@ def _one_device_figures() -> dict[str, float]:
         "import jax, json; jax.config.update('jax_enable_x64', True); "
         "from benchmarks import bench_agv as b; "
         "print(json.dumps({'devices': len(jax.devices()), 'ad': b._gradient_figures()['ad'], "
-        "'maxima': b._maxima_seconds(1000)}))"
+        "'maxima': b._maxima_seconds(1000)[0]}))"
     )
     output = subprocess.run(
         [sys.executable, "-c", code], env=environment, capture_output=True, text=True, check=True
@@ -75,8 +91,8 @@ def rows() -> list[tuple[str, float, str]]:
     started = time.perf_counter()
     result = optimize(problem, key=jax.random.fold_in(jax.random.key(0), 0), samples=SAMPLES)
     optimization = time.perf_counter() - started
-    maxima = _maxima_seconds(1000)
-    single_precision = _maxima_seconds(1000, "single")
+    maxima, maxima_compile = _maxima_seconds(1000)
+    single_precision, _ = _maxima_seconds(1000, "single")
     single = _one_device_figures()
     return [
         (f"value+grad N=512, {devices} devices", gradient["ad"] * 1e3, "ms"),
@@ -86,7 +102,8 @@ def rows() -> list[tuple[str, float, str]]:
         ("compile value+grad", gradient["compile_ad"], "s"),
         ("optimization, paper variant, compile included", optimization, "s"),
         ("optimization iterations / evaluations", result.iterations, f"/{result.evaluations}"),
-        (f"block maxima 1000 x 1000, {devices} devices", maxima, "s"),
+        (f"block maxima 1000 x 1000, {devices} devices (compiled)", maxima, "s"),
+        ("compile block maxima chunk (about)", maxima_compile, "s"),
         ("block maxima 1000 x 1000, 1 device (baseline)", single["maxima"], "s"),
         (f"block maxima 1000 x 1000, {devices} devices, float32", single_precision, "s"),
         ("simulations per second, both cores", 1e6 / maxima, "sims/s"),
