@@ -38,6 +38,7 @@ import numpy as np
 from assay._types import Design
 from assay.certify.sampling import (
     BlockJob,
+    Layout,
     ProblemSpec,
     _check_problem_spec,
     _chunk_function,
@@ -89,7 +90,7 @@ class Executor(Protocol):
         problem: DesignProblem,
         problem_spec: ProblemSpec | None,
         job: BlockJob,
-        inner: int | None,
+        layout: Layout,
         design: Design,
         key: jax.Array,
         tasks: Sequence[np.ndarray],
@@ -177,7 +178,7 @@ class LocalExecutor:
         problem: DesignProblem,
         problem_spec: ProblemSpec | None,
         job: BlockJob,
-        inner: int | None,
+        layout: Layout,
         design: Design,
         key: jax.Array,
         tasks: Sequence[np.ndarray],
@@ -188,7 +189,7 @@ class LocalExecutor:
         The compiled chunk function is kept per problem (while the problem lives) and job, so
         certifying a second design of the same problem, as `assay run` does, compiles nothing.
         """
-        run_chunk = local_chunk_function(problem, job, inner, len(tasks[0]), self.devices)
+        run_chunk = local_chunk_function(problem, job, layout, len(tasks[0]), self.devices)
         _run_tasks(run_chunk, design, key, tasks, on_result)
 
     def map(
@@ -223,14 +224,14 @@ class _Worker:
         problem_spec: ProblemSpec,
         fingerprint: tuple[Any, ...],
         job: BlockJob,
-        inner: int | None,
+        layout: Layout,
         design: Design,
         key_data: np.ndarray,
         key_impl: str,
         indices: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
         spec, options = problem_spec
-        name = repr((spec, sorted(options.items()), job, inner, len(indices)))
+        name = repr((spec, sorted(options.items()), job, layout, len(indices)))
         if name not in self._chunks:
             problem = job.prepare(load_cached(self._context, spec, options))
             found = _fingerprint(problem)
@@ -240,7 +241,9 @@ class _Worker:
                     f"given (name, exogenous names, frozen values, initial design hash): "
                     f"{found!r} on the worker, expected {fingerprint!r}"
                 )
-            self._chunks[name] = _chunk_function(job.values(problem, inner), len(indices), 1)
+            self._chunks[name] = _chunk_function(
+                job.values(problem, layout), len(indices), 1, layout.group
+            )
         key = jax.random.wrap_key_data(jnp.asarray(key_data, dtype=jnp.uint32), impl=key_impl)
         maxima, failures = self._chunks[name](design, key, indices)
         return np.asarray(maxima), np.asarray(failures)
@@ -531,7 +534,7 @@ class RayExecutor:
         problem: DesignProblem,
         problem_spec: ProblemSpec | None,
         job: BlockJob,
-        inner: int | None,
+        layout: Layout,
         design: Design,
         key: jax.Array,
         tasks: Sequence[np.ndarray],
@@ -557,7 +560,7 @@ class RayExecutor:
                     problem_spec,
                     fingerprint,
                     job,
-                    inner,
+                    layout,
                     design_ref,
                     key_data,
                     key_impl,

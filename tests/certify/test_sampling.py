@@ -62,6 +62,27 @@ def test_maxima_do_not_depend_on_chunking_to_the_bit(problem, key):
     assert runs[1].chunk_blocks == 3
 
 
+def test_grouped_blocks_do_not_depend_on_chunking_to_the_bit(problem, key):
+    # Blocks of 512 are computed four at a time (about 2,048 simulations per group at most);
+    # chunks are rounded up to whole groups, and a block's bits do not depend on its chunk.
+    runs = [
+        block_maxima(
+            problem, DESIGN, key=key, metric="wavy", blocks=5, block_size=512, chunk_blocks=c
+        )
+        for c in (1, 3, None)
+    ]
+    for run in runs[1:]:
+        assert run.maxima.tobytes() == runs[0].maxima.tobytes()
+    assert runs[0].chunk_blocks % 4 == 0 and runs[1].chunk_blocks % 4 == 0
+    single = [
+        block_maxima(
+            problem, DESIGN, key=key, metric="wavy", blocks=1, block_size=512, start=b
+        ).maxima[0]
+        for b in range(5)
+    ]
+    np.testing.assert_array_equal(runs[0].maxima, single)
+
+
 def test_starting_later_gives_the_same_blocks(problem, key):
     whole = block_maxima(problem, DESIGN, key=key, blocks=9, block_size=20, chunk_blocks=2)
     tail = block_maxima(problem, DESIGN, key=key, blocks=4, block_size=20, start=5)

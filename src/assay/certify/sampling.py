@@ -30,7 +30,7 @@ import numpy as np
 from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Float, Int
 
-from assay._types import Design, Key
+from assay._types import Design, Exogenous, Key
 from assay.problem import DesignProblem
 
 if TYPE_CHECKING:
@@ -55,6 +55,13 @@ _MAX_CHUNK_SAMPLES = 2**15
 """At most this many samples per chunk, whatever the trace size (random-number intermediates)."""
 _OVERHEAD_BYTES_PER_SAMPLE = 256
 """A rough allowance for intermediates per sample beyond the trace and the draws."""
+_GROUP_SAMPLES = 2048
+"""Blocks are computed in groups of about this many simulations (one vmap): a group of two AGV
+blocks of 1,000 ran 1.24x faster than one block at a time, to the same bits."""
+_MAX_GROUP = 4
+_MIN_GROUPED_BLOCK = 256
+"""Blocks of fewer simulations run one at a time (group 1), so that small jobs keep the chunk
+sizes they ask for (chunks are whole groups)."""
 _STORE_FILE = "block_maxima.npz"
 _MAX_BLOCK_INDEX = 2**31 - 1
 
@@ -175,7 +182,22 @@ def _check_nonfinite(nonfinite: str) -> None:
 # --- the jitted chunk ---------------------------------------------------------------------------
 
 BlockValues = Callable[[Design, jax.Array], jax.Array]
-"""`values(design, block_key) -> (block_size,)`: the samples of one block."""
+"""`values(design, block_keys) -> (group, block_size)`: the samples of a group of blocks."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """How the blocks of a job are computed (picklable; it travels with the job's tasks).
+
+    Attributes:
+        inner: the in-block chunk size (`None`: one vmap over the block's samples).
+        group: blocks computed together in one vmap. It depends only on the problem's trace
+            size and the block size, never on chunking, devices or executor, so a block is
+            computed by the same code wherever it runs.
+    """
+
+    inner: int | None
+    group: int = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,28 +233,38 @@ class BlockJob:
         """The problem the blocks simulate: `problem` with `frozen` frozen."""
         return problem.freeze(**self.frozen) if self.frozen else problem
 
-    def values(self, problem: DesignProblem, inner: int | None) -> BlockValues:
-        """The samples of one block of the prepared `problem` (`inner`: in-block chunk size)."""
+    def values(self, problem: DesignProblem, layout: Layout) -> BlockValues:
+        """The samples of a group of `layout.group` blocks of the prepared `problem`."""
         block_size, metric, precision = self.block_size, self.metric, self.precision
+        inner, group = layout.inner, layout.group
+        per_block = block_size * self.draws_per_sample
+
+        def draws(block_keys: jax.Array) -> Exogenous:
+            # Each block's draws come from its own key, as when blocks run one at a time.
+            phis = jax.vmap(lambda k: problem.sample_exogenous(k, per_block))(block_keys)
+            return jax.tree_util.tree_map(
+                lambda x: jnp.reshape(x, (group * per_block, *x.shape[2:])), phis
+            )
+
         if self.kind == "worst-case":
 
-            def metric_values(design: Design, block_key: jax.Array) -> jax.Array:
-                phis = problem.sample_exogenous(block_key, block_size)
-                design, phis = _in_precision((design, phis), precision)
-                return problem.evaluate(design, phis, metric, chunk_size=inner)
+            def metric_values(design: Design, block_keys: jax.Array) -> jax.Array:
+                design, phis = _in_precision((design, draws(block_keys)), precision)
+                metrics = problem.evaluate(design, phis, metric, chunk_size=inner)
+                return jnp.reshape(metrics, (group, block_size))
 
             return metric_values
         names = self.vary or ()
 
-        def slope_values(design: Design, block_key: jax.Array) -> jax.Array:
-            phis = problem.sample_exogenous(block_key, 2 * block_size)
-            design, phis = _in_precision((design, phis), precision)
+        def slope_values(design: Design, block_keys: jax.Array) -> jax.Array:
+            design, phis = _in_precision((design, draws(block_keys)), precision)
             metrics = problem.evaluate(design, phis, metric, chunk_size=inner)
+            metrics = jnp.reshape(metrics, (group, 2, block_size))
             flat = jnp.concatenate(
-                [jnp.reshape(phis[name], (2 * block_size, -1)) for name in names], axis=1
+                [jnp.reshape(phis[name], (group, 2, block_size, -1)) for name in names], axis=-1
             )
-            distance = jnp.linalg.norm(flat[:block_size] - flat[block_size:], axis=1)
-            return jnp.abs(metrics[:block_size] - metrics[block_size:]) / distance
+            distance = jnp.linalg.norm(flat[:, 0] - flat[:, 1], axis=-1)
+            return jnp.abs(metrics[:, 0] - metrics[:, 1]) / distance
 
         return slope_values
 
@@ -272,35 +304,54 @@ def _plan(
     draws_per_sample: int,
     chunk_blocks: int | None,
     devices: int,
-) -> tuple[int, int | None]:
-    """Blocks per chunk (a multiple of `devices`) and the in-block chunk size (`None`: one vmap)."""
+) -> tuple[int, Layout]:
+    """Blocks per chunk (a multiple of `devices` times the group) and the layout."""
     per_sample = _bytes_per_sample(problem, design, draws_per_sample)
     samples_fitting = max(1, min(_TRACE_BUDGET_BYTES // per_sample, _MAX_CHUNK_SAMPLES))
-    inner = None if block_size * draws_per_sample <= samples_fitting else samples_fitting
+    per_block = block_size * draws_per_sample
+    if per_block > samples_fitting:
+        layout = Layout(inner=samples_fitting, group=1)
+    elif per_block < _MIN_GROUPED_BLOCK:
+        layout = Layout(inner=None, group=1)
+    else:
+        fitting = samples_fitting // per_block
+        group = max(1, min(_MAX_GROUP, _GROUP_SAMPLES // per_block, fitting))
+        layout = Layout(inner=None, group=group)
     if chunk_blocks is None:
-        chunk_blocks = max(1, min(blocks, samples_fitting // (block_size * draws_per_sample)))
-    chunk_blocks = -(-chunk_blocks // devices) * devices
-    return chunk_blocks, inner
+        chunk_blocks = max(1, min(blocks, samples_fitting // per_block))
+    return _round_blocks(chunk_blocks, devices * layout.group), layout
+
+
+def _round_blocks(count: int, multiple: int) -> int:
+    return -(-count // multiple) * multiple
 
 
 def _chunk_function(
-    values: BlockValues, chunk_blocks: int, devices: int
+    values: BlockValues, chunk_blocks: int, devices: int, group: int
 ) -> Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array]]:
-    """One jitted call computing (maxima, failures) of `chunk_blocks` blocks given their indices."""
+    """One jitted call computing (maxima, failures) of `chunk_blocks` blocks given their indices
+    (`chunk_blocks / devices` a multiple of `group`)."""
+    if chunk_blocks % (devices * group):
+        raise ValueError(
+            f"a chunk of {chunk_blocks} blocks does not split into groups of {group} blocks on "
+            f"{devices} device(s)"
+        )
 
-    def one_block(design: Design, key: jax.Array, index: jax.Array) -> tuple[jax.Array, jax.Array]:
-        samples = values(design, jax.random.fold_in(key, index))
+    def one_group(design: Design, key: jax.Array, indices: jax.Array) -> tuple[Any, Any]:
+        block_keys = jax.vmap(lambda index: jax.random.fold_in(key, index))(indices)
+        samples = values(design, block_keys)
         failed = ~jnp.isfinite(samples)
-        maximum = jnp.max(jnp.where(failed, jnp.inf, samples))
-        return maximum, jnp.sum(failed, dtype=jnp.int32)
+        maxima = jnp.max(jnp.where(failed, jnp.inf, samples), axis=1)
+        return maxima, jnp.sum(failed, axis=1, dtype=jnp.int32)
 
     def chunk(design: Design, key: jax.Array, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
-        # A loop over blocks, not a vmap: each block is then computed by the same compiled body
-        # whatever the chunk's length, so its bits do not depend on how blocks are grouped into
-        # chunks, devices or a remote executor's tasks (a vmap over blocks of a scan-based
-        # simulation differs in the last bit between batch sizes). The samples within a block
-        # are vmapped, which keeps the work vectorized.
-        return jax.lax.map(lambda index: one_block(design, key, index), indices)
+        # A loop over groups of a fixed number of blocks: each block is then computed by the
+        # same compiled body whatever the chunk's length, so its bits do not depend on how
+        # blocks are grouped into chunks, devices or a remote executor's tasks (a vmap over
+        # all of a chunk's blocks made the bits depend on the chunk's length).
+        groups = jnp.reshape(indices, (-1, group))
+        maxima, failures = jax.lax.map(lambda g: one_group(design, key, g), groups)
+        return jnp.reshape(maxima, (-1,)), jnp.reshape(failures, (-1,))
 
     if devices == 1:
         jitted = jax.jit(chunk)
@@ -326,7 +377,7 @@ _LOCAL_CHUNKS: weakref.WeakKeyDictionary[DesignProblem, dict[str, Any]] = (
 
 
 def local_chunk_function(
-    problem: DesignProblem, job: BlockJob, inner: int | None, chunk_blocks: int, devices: int
+    problem: DesignProblem, job: BlockJob, layout: Layout, chunk_blocks: int, devices: int
 ) -> Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array]]:
     """The chunk function for this process, compiled once per problem (while it lives) and job.
 
@@ -334,9 +385,11 @@ def local_chunk_function(
     the optimized design, then compiles nothing (3-4 s saved per certificate on the AGV case).
     """
     compiled = _LOCAL_CHUNKS.setdefault(problem, {})
-    name = repr((job, inner, chunk_blocks, devices))
+    name = repr((job, layout, chunk_blocks, devices))
     if name not in compiled:
-        compiled[name] = _chunk_function(job.values(problem, inner), chunk_blocks, devices)
+        compiled[name] = _chunk_function(
+            job.values(problem, layout), chunk_blocks, devices, layout.group
+        )
     return compiled[name]
 
 
@@ -529,11 +582,11 @@ def _run(
 
     began = time.perf_counter()
     first_chunk = 0.0
-    planned, inner = _plan(
+    planned, layout = _plan(
         problem, design, block_size, blocks, draws_per_sample, chunk_blocks, devices
     )
     if done < blocks and executor is not None and chunk_blocks is None:
-        planned = executor.task_blocks(planned, blocks - done)
+        planned = _round_blocks(executor.task_blocks(planned, blocks - done), layout.group)
     if done < blocks:
         # Tasks of `planned` whole blocks each; the last one padded by repeating a real block,
         # whose result is discarded. Results may arrive in any order (a remote executor); the
@@ -580,10 +633,10 @@ def _run(
         if progress is not None:
             progress(done * per_block, blocks * per_block)
         if executor is None:
-            run_chunk = local_chunk_function(problem, job, inner, len(tasks[0]), devices)
+            run_chunk = local_chunk_function(problem, job, layout, len(tasks[0]), devices)
             _run_tasks(run_chunk, design, key, tasks, on_result)
         else:
-            executor.run_blocks(problem, problem_spec, job, inner, design, key, tasks, on_result)
+            executor.run_blocks(problem, problem_spec, job, layout, design, key, tasks, on_result)
         if state["prefix"] != blocks:
             missing = [start + b for b in np.flatnonzero(~finished)[:10]]
             raise RuntimeError(f"the executor returned without computing blocks {missing}")
