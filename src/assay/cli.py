@@ -444,13 +444,7 @@ def command_coverage(args: argparse.Namespace) -> int:
                     executor=executor,
                 )
             except KeyboardInterrupt:
-                kept = (
-                    f"finished parents are kept in {out}; the same command resumes"
-                    if out
-                    else ("nothing was kept (give --out FILE to keep finished parents)")
-                )
-                print(f"interrupted; {kept}", file=sys.stderr)
-                return 130
+                return _interrupted(out, "parents")
             results[parent] = {**result.to_dict(), "seed": args.seed, "key_index": index}
             if out is not None:
                 atomic_write_json(out, results)
@@ -468,6 +462,16 @@ def command_coverage(args: argparse.Namespace) -> int:
     if out is not None:
         print(f"wrote {out}")
     return 0
+
+
+def _interrupted(out: str | Path | None, items: str) -> int:
+    """Say what an interrupted study kept and how to resume; the exit status for Ctrl-C."""
+    if out:
+        kept = f"finished {items} are kept in {out}; the same command resumes"
+    else:
+        kept = f"nothing was kept (give --out FILE to keep finished {items})"
+    print(f"interrupted; {kept}", file=sys.stderr)
+    return 130
 
 
 def _stored_coverage(out: Path | None) -> dict[str, Any]:
@@ -516,13 +520,7 @@ def command_sweep(args: argparse.Namespace) -> int:
             max_iterations=args.max_iterations,
         )
     except KeyboardInterrupt:
-        kept = (
-            f"finished seeds are kept in {args.out}; the same command resumes"
-            if args.out
-            else ("nothing was kept (give --out FILE to keep finished seeds)")
-        )
-        print(f"interrupted; {kept}", file=sys.stderr)
-        return 130
+        return _interrupted(args.out, "seeds")
     print(
         table(
             [
