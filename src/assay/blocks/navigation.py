@@ -66,7 +66,11 @@ def nearest_obstacle(
     return _nearest_center(x, y, _check_centers(centers, x.dtype))
 
 
-def _check_centers(centers: ArrayLike, dtype: Any) -> tuple[Array, list[tuple[Any, Any]]]:
+_Centers = tuple[Array, list[tuple[Any, Any]]]
+"""Obstacle centres as an (m, 2) array and as m (x, y) pairs (see `_check_centers`)."""
+
+
+def _check_centers(centers: ArrayLike, dtype: Any) -> _Centers:
     """The centres as an array and as (x, y) pairs: Python floats where the centres are
     constants, so that the unrolled passes trace no indexing operations."""
     array = jnp.asarray(centers, dtype=dtype)
@@ -94,9 +98,7 @@ def _select(predicate: Array, on_true: Any, on_false: Any, dtype: Any) -> Array:
     return jax.lax.select(predicate, jnp.asarray(on_true, dtype), jnp.asarray(on_false, dtype))
 
 
-def _nearest_center(
-    x: Array, y: Array, centers: tuple[Array, list[tuple[Any, Any]]]
-) -> tuple[Array, Array]:
+def _nearest_center(x: Array, y: Array, centers: _Centers) -> tuple[Array, Array]:
     array, pairs = centers
     if len(pairs) > _UNROLLED_MAX:
         dx, dy = x - array[:, 0], y - array[:, 1]
@@ -123,7 +125,7 @@ def _nearest_center(
 def _nearest(
     x: Array,
     y: Array,
-    centers: tuple[Array, list[tuple[Any, Any]]],
+    centers: _Centers,
     radius: ArrayLike,
     clearance_min: float,
 ) -> tuple[Array, Array, Array, Array]:
@@ -151,7 +153,7 @@ def _blend(a: Array, b: Array, width: float) -> tuple[Array, Array]:
 def _smooth_clearance(
     x: Array,
     y: Array,
-    centers: tuple[Array, list[tuple[Any, Any]]],
+    centers: _Centers,
     radius: ArrayLike,
     clearance_min: float,
     smoothing: float,
