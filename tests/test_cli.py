@@ -47,7 +47,7 @@ def test_optimize_writes_a_run_directory(capsys, tmp_path):
     assert len(history) == summary["iterations"] + 1
 
 
-def test_optimize_a_problem_file(capsys, tmp_path):
+def test_optimize_a_problem_file_with_an_option(capsys, tmp_path):
     path = tmp_path / "my_problem.py"
     path.write_text(
         textwrap.dedent(
@@ -56,22 +56,23 @@ def test_optimize_a_problem_file(capsys, tmp_path):
             import numpyro.distributions as dist
             import assay
 
-            def make():
+            def make(target=3.0):
                 return assay.DesignProblem(
                     jnp.array([0.0]),
-                    exogenous={"target": dist.Normal(3.0, 0.1)},
+                    exogenous={"target": dist.Normal(target, 0.1)},
                     simulate=lambda theta, phi: theta[0] - phi["target"],
                     cost=lambda error: error**2,
                 )
             """
         )
     )
-    status, _, _ = run(
-        capsys, "--quiet", "optimize", f"{path}:make", "--out", str(tmp_path / "run")
-    )
-    assert status == 0
-    design = json.loads((tmp_path / "run" / "design.json").read_text())
-    assert design["flat"][0] == pytest.approx(3.0, abs=0.05)
+    for argv, target in [([], 3.0), (["--option", "target = 1.5"], 1.5)]:
+        out = tmp_path / f"run-{target}"
+        status, _, _ = run(capsys, "--quiet", "optimize", f"{path}:make", *argv, "--out", str(out))
+        assert status == 0
+        design = json.loads((out / "design.json").read_text())
+        assert design["flat"][0] == pytest.approx(target, abs=0.05)
+    assert design["options"] == {"target": 1.5}
 
 
 @pytest.mark.parametrize(
@@ -81,6 +82,8 @@ def test_optimize_a_problem_file(capsys, tmp_path):
         (["optimize", "missing.py:make"], "does not exist"),
         (["optimize", "toy", "--samples", "1"], "samples >= 2"),
         (["optimize", "toy", "--variant", "paper"], "does not take"),
+        (["optimize", "toy", "--option", "speed=2"], "does not take the option(s) ['speed']"),
+        (["optimize", "toy", "--option", "network_key"], "--option takes NAME=VALUE"),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(capsys, tmp_path, argv, message):

@@ -101,7 +101,27 @@ def _add_executor_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _problem_options(args: argparse.Namespace) -> dict[str, Any]:
-    return {"variant": args.variant} if getattr(args, "variant", None) else {}
+    """The case's factory options: every `--option NAME=VALUE`, then `--variant`."""
+    options = {}
+    for item in getattr(args, "option", None) or []:
+        name, equals, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not equals or not name.isidentifier():
+            raise UsageError(f"--option takes NAME=VALUE (e.g. network_key=18), got {item!r}")
+        options[name] = _option_value(text.strip())
+    if getattr(args, "variant", None):
+        options["variant"] = args.variant
+    return options
+
+
+def _option_value(text: str) -> Any:
+    """A TOML value (18, 0.5, true, "a b") as in a run.toml's [options]; other text as a string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text
 
 
 def _load(args: argparse.Namespace):
@@ -560,7 +580,17 @@ def _add_case(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "case", help="a built-in case (see `assay cases`) or path/to/file.py:factory"
     )
+    _add_problem_options(parser)
+
+
+def _add_problem_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variant", help="the case's variant, e.g. corrected or paper")
+    parser.add_argument(
+        "--option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="another option of the case's factory, e.g. network_key=18 (repeatable)",
+    )
 
 
 def _add_optimize_options(parser: argparse.ArgumentParser) -> None:
@@ -617,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
     ]:
         sub = commands.add_parser(name, help=text)
         sub.add_argument("case", nargs="?", help="a built-in case or path/to/file.py:factory")
-        sub.add_argument("--variant", help="the case's variant, e.g. corrected or paper")
+        _add_problem_options(sub)
         sub.add_argument("--config", help="a run.toml, or a run directory to reproduce")
         _add_optimize_options(sub)
         _add_sampling_options(sub)

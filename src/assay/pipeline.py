@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import inspect
 import json
 import logging
 import time
@@ -318,13 +319,21 @@ def write_figures(
     hook = getattr(case_module(config.case), "figures", None)
     if hook is not None:
         key = jax.random.fold_in(jax.random.key(config.seed), _FIGURES)
-        figures.update(hook(problem, designs, key, **config.options))
+        figures.update(hook(problem, designs, key, **_options_taken(hook, config.options)))
     for name, figure in figures.items():
         path = folder / name
         figure.savefig(path, dpi=120, bbox_inches="tight")
         plt.close(figure)
         written.append(path)
     return written
+
+
+def _options_taken(function: Callable[..., Any], options: dict[str, Any]) -> dict[str, Any]:
+    """The case options a hook names (a figures hook takes the ones it needs, e.g. the variant)."""
+    parameters = inspect.signature(function).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        return dict(options)
+    return {name: value for name, value in options.items() if name in parameters}
 
 
 def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dict[str, Any]]:

@@ -101,6 +101,25 @@ def test_bad_variant():
         m.problem("papre")
 
 
+def test_network_key_draws_another_initial_planner(corrected):
+    other = m.problem("corrected", network_key=18)
+    np.testing.assert_array_equal(other.design["gains"], corrected.design["gains"])
+    first = jax.tree.leaves(corrected.design["planner"])
+    second = jax.tree.leaves(other.design["planner"])
+    assert not any(np.array_equal(a, b) for a, b in zip(first, second, strict=True))
+    # 0.1·N(0, 1) weights: the sample std of 452 draws is within 0.1 · (1 ± 4/sqrt(2·452)).
+    weights = np.concatenate([np.ravel(leaf) for leaf in second])
+    assert abs(weights.std() - 0.1) < 0.1 * 4 / np.sqrt(2 * weights.size)
+    assert other.name == "manipulation-corrected-network18"
+    assert corrected.name == "manipulation-corrected"
+
+
+@pytest.mark.parametrize("key", [-1, 1.5, True, "18"])
+def test_bad_network_key(key):
+    with pytest.raises(ValueError, match="network_key"):
+        m.problem(network_key=key)
+
+
 def test_bad_design(corrected, phis):
     with pytest.raises(ValueError, match="gains"):
         m.simulate({"gains": jnp.zeros(3), "planner": corrected.design["planner"]}, one(phis))

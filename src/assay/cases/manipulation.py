@@ -9,7 +9,8 @@ desired pose, for 4 s. The cost is the squared error of the final box pose [x, y
 
 The design is ``{"gains": [k_v, k_w], "planner": {"layer0_weight", ...}}``: the two tracking
 gains (initial 10, bounded above by 10) and the 452 weights and biases of a 9-32-4 tanh MLP
-(initial 0.1·N(0, 1) from a fixed key), 454 parameters in all.
+(initial 0.1·N(0, 1) from the seed `network_key`, `NETWORK_KEY` by default), 454 parameters in
+all.
 
 Modelling choices the paper leaves open (documented here, constants below): the box's corners
 are rounded with radius `BOX_ROUNDING`; each robot is driven by the ground's smoothed Coulomb
@@ -98,7 +99,11 @@ ROBOT_OFFSETS = np.array([[-0.385, 0.0, 0.0], [0.0, -0.385, np.pi / 2]])
 """Nominal robot poses in the box frame: beside the box's -x and -y faces, facing it."""
 NETWORK_SIZES = (9, 32, 4)
 NETWORK_KEY = 0
-"""Seed of the planner's initial weights."""
+"""Default seed of the planner's initial weights (`problem(network_key=...)` takes another).
+
+The initial mean squared error depends on this draw: over keys 0-19 (N = 2048, sample key 0)
+the paper variant's ranged from 0.065 to 0.223 (median 0.106), and key 18 gives 0.162, the
+paper's 0.1635 (the paper does not give its seed)."""
 GAIN_BOUND = 10.0
 UNIFORM_RANGES: dict[str, tuple[Any, Any]] = {
     "friction_robot_ground": (0.6, 0.8),
@@ -194,14 +199,21 @@ class Physics(eqx.Module):
     box_mass: Array
 
 
-def initial_design() -> dict[str, Any]:
+def initial_design(network_key: int = NETWORK_KEY) -> dict[str, Any]:
     """The paper's initial design: gains [10, 10] and the planner's 0.1·N(0, 1) weights.
+
+    Args:
+        network_key: the seed of the planner's weights (a non-negative integer).
 
     Example:
         >>> networks.count_parameters(initial_design())
         454
     """
-    mlp = networks.init_mlp(jax.random.key(NETWORK_KEY), NETWORK_SIZES, scale=0.1)
+    if isinstance(network_key, bool) or not isinstance(network_key, int | np.integer):
+        raise ValueError(f"network_key must be an integer seed, got {network_key!r}")
+    if network_key < 0:
+        raise ValueError(f"network_key must be a non-negative seed, got {network_key}")
+    mlp = networks.init_mlp(jax.random.key(int(network_key)), NETWORK_SIZES, scale=0.1)
     dtype = jnp.result_type(float)
     return {
         "gains": jnp.full(2, GAIN_BOUND, dtype),
@@ -437,11 +449,12 @@ def heading_error(trace: PushTrace) -> Float[Array, ""]:
     return jnp.abs(trace.box[-1, 2] - trace.target[2])
 
 
-def problem(variant: str = "corrected") -> DesignProblem:
+def problem(variant: str = "corrected", network_key: int = NETWORK_KEY) -> DesignProblem:
     """The two-robot box-pushing design problem.
 
     Args:
         variant: "corrected" (default) or "paper" (the original code's defects; see `Variant`).
+        network_key: the seed of the initial planner's weights (see `NETWORK_KEY`).
 
     Returns:
         A `DesignProblem` with the 454-parameter initial design, gains bounded above by 10,
@@ -464,7 +477,7 @@ def problem(variant: str = "corrected") -> DesignProblem:
         exogenous[f"robot{index}_displacement"] = dist.Normal(
             jnp.zeros(3, dtype), jnp.full(3, DISPLACEMENT_STD, dtype)
         ).to_event(1)
-    design = initial_design()
+    design = initial_design(network_key)
     upper = {
         "gains": np.full(2, GAIN_BOUND),
         "planner": {name: None for name in design["planner"]},
@@ -480,7 +493,8 @@ def problem(variant: str = "corrected") -> DesignProblem:
         cost=cost,
         upper=upper,
         metrics={"position_error": position_error, "heading_error": heading_error},
-        name=f"manipulation-{variant}",
+        name=f"manipulation-{variant}"
+        + ("" if network_key == NETWORK_KEY else f"-network{network_key}"),
         sampler=_shared_quantile_sampler(exogenous) if flags.correlated_uniforms else None,
     )
 
@@ -551,9 +565,7 @@ def plot_push(ax: Any, trace: PushTrace, title: str | None = None) -> Any:
     return ax
 
 
-def figures(
-    problem: DesignProblem, designs: dict[str, Design], key: Key, variant: str = "corrected"
-) -> dict[str, Any]:
+def figures(problem: DesignProblem, designs: dict[str, Design], key: Key) -> dict[str, Any]:
     """The case's figures: "pushes.png" (one push per design, side by side, paper Fig. 10) and
     "pushes-grid.png" (a 3x3 grid of random pushes of the optimized design, Fig. 13).
 
@@ -561,8 +573,6 @@ def figures(
         problem: the problem (its simulator and exogenous distributions are used).
         designs: designs by label, e.g. {"initial": ..., "optimized": ...}.
         key: the key the pushes' exogenous draws come from.
-        variant: the problem's variant (the problem already simulates it; accepted so that
-            the run pipeline can pass every case option to every case's hook).
 
     Returns:
         Figures by file name (`matplotlib.figure.Figure`s; nothing is shown).
