@@ -140,10 +140,19 @@ def test_resume_from_checkpoint_equals_uninterrupted_run(key, tmp_path):
     assert checkpoint.exists()
     assert stopped.objective <= stopped.initial_objective
 
+    with np.load(checkpoint) as saved:
+        first_seconds = saved["seconds"]
     resumed = assay.optimize(rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint)
     assert np.array_equal(resumed.design, uninterrupted.design)
     assert resumed.objective == uninterrupted.objective
     assert resumed.iterations == uninterrupted.iterations
+    # The replayed evaluations keep the times they took, and the resumed run counts them.
+    with np.load(checkpoint) as saved:
+        seconds = saved["seconds"]
+    assert np.all(first_seconds > 0)
+    np.testing.assert_array_equal(seconds[: first_seconds.size], first_seconds)
+    assert resumed.run_time >= seconds.sum()
+    assert resumed.history[4].elapsed >= first_seconds[: resumed.history[4].evaluations].sum()
 
 
 def test_checkpoint_of_another_run_is_refused(key, tmp_path):

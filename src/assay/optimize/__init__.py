@@ -81,7 +81,8 @@ def optimize(
             of variables is exact); None optimizes in the design's own units.
         checkpoint: a file where the run's evaluations are saved after every iteration; if it
             exists, the run replays it and continues, reaching the same result as an
-            uninterrupted run.
+            uninterrupted run. The resumed run's times count each replayed evaluation at the
+            time it took when it was made, so they add up the sessions' work.
         callback: called with an `IterationRecord` after every iteration; returning True stops.
 
     Returns:
@@ -154,7 +155,7 @@ def optimize(
             variance=evaluation.variance,
             gradient_norm=float(np.linalg.norm(evaluation.gradient)),
             evaluations=len(evaluator.log),
-            elapsed=time.perf_counter() - started,
+            elapsed=time.perf_counter() - started + evaluator.replayed_seconds,
         )
         history.append(record)
         evaluator.iteration = len(history)
@@ -236,7 +237,7 @@ def optimize(
         message=outcome["message"],
         history=tuple(history),
         compile_time=evaluator.compile_time,
-        run_time=time.perf_counter() - started,
+        run_time=time.perf_counter() - started + evaluator.replayed_seconds,
         method=method,
         gradient=gradient,
         settings=settings,

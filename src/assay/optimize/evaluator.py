@@ -39,6 +39,8 @@ class Evaluation:
     mean: float
     variance: float
     gradient: np.ndarray
+    seconds: float
+    """Wall time of the evaluation (its compilation excluded)."""
 
 
 class Evaluator:
@@ -71,6 +73,8 @@ class Evaluator:
         self.iteration = 0
         self.log: list[Evaluation] = []
         self.replay: list[Evaluation] = []
+        self.replayed_seconds = 0.0
+        """What the evaluations replayed from a checkpoint took when they were first made."""
         self.started = time.perf_counter()
         phis = phis_for_step(0)
         start = time.perf_counter()
@@ -92,9 +96,11 @@ class Evaluator:
                     "delete the checkpoint to start afresh"
                 )
             self.log.append(logged)
+            self.replayed_seconds += logged.seconds
             return logged
         phis = self._phis_for_step(step)
         design = jnp.asarray(flat.astype(self._dtype))
+        start = time.perf_counter()
         value, grad, (mean, variance, costs) = self._compiled(design, phis)
         evaluation = Evaluation(
             design=flat,
@@ -102,6 +108,7 @@ class Evaluator:
             mean=float(mean),
             variance=float(variance),
             gradient=np.asarray(grad, dtype=np.float64),
+            seconds=time.perf_counter() - start,
         )
         if not (np.isfinite(evaluation.objective) and np.all(np.isfinite(evaluation.gradient))):
             self._raise_nonfinite(flat, design, phis, np.asarray(costs), evaluation)
@@ -135,6 +142,7 @@ class Evaluator:
             designs=np.stack([e.design for e in self.log]),
             gradients=np.stack([e.gradient for e in self.log]),
             scalars=np.array([[e.objective, e.mean, e.variance] for e in self.log]),
+            seconds=np.array([e.seconds for e in self.log]),
         )
 
     def _raise_nonfinite(
@@ -166,6 +174,8 @@ def _load_log(path: Path, settings: dict[str, Any]) -> list[Evaluation]:
         with np.load(path) as data:
             saved = json.loads(str(data["settings"]))
             designs, gradients, scalars = data["designs"], data["gradients"], data["scalars"]
+            # A checkpoint saved before evaluation times were kept: its evaluations count 0 s.
+            seconds = data["seconds"] if "seconds" in data.files else np.zeros(len(designs))
     except (OSError, KeyError, ValueError) as error:
         raise ValueError(
             f"cannot read checkpoint {path}: {error}; delete it to start afresh"
@@ -178,6 +188,6 @@ def _load_log(path: Path, settings: dict[str, Any]) -> list[Evaluation]:
             "use another checkpoint path or delete it"
         )
     return [
-        Evaluation(design=d, objective=s[0], mean=s[1], variance=s[2], gradient=g)
-        for d, g, s in zip(designs, gradients, scalars, strict=True)
+        Evaluation(design=d, objective=s[0], mean=s[1], variance=s[2], gradient=g, seconds=t)
+        for d, g, s, t in zip(designs, gradients, scalars, seconds, strict=True)
     ]
