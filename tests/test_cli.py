@@ -1,4 +1,6 @@
 import json
+import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -140,7 +142,16 @@ def test_certify_in_single_precision(capsys, tmp_path):
     assert stopped.value.code == 2 and "invalid choice: 'half'" in capsys.readouterr().err
 
 
-def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypatch):
+def raise_interrupt():
+    raise KeyboardInterrupt
+
+
+def send_sigterm():
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+@pytest.mark.parametrize("stop", [raise_interrupt, send_sigterm], ids=["ctrl-c", "sigterm"])
+def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypatch, stop):
     import importlib
 
     study_module = importlib.import_module("assay.certify.coverage")
@@ -154,13 +165,15 @@ def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypat
     def interrupted(parent, **kwargs):
         studied.append(parent)
         if parent == "normal":
-            raise KeyboardInterrupt
+            stop()
         return real_study(parent, **kwargs)
 
     monkeypatch.setattr(study_module, "coverage_study", interrupted)
+    handler = signal.getsignal(signal.SIGTERM)
     status, _, err = run(capsys, *argv)
     assert status == 130 and "the same command resumes" in err
     assert list(json.loads(out.read_text())) == ["gev0"]
+    assert signal.getsignal(signal.SIGTERM) == handler
 
     def counted(parent, **kwargs):
         studied.append(parent)
