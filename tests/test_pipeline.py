@@ -108,6 +108,12 @@ def test_cli_run_needs_a_case_or_a_config(capsys):
     assert "--config" in capsys.readouterr().err
 
 
+def test_cli_run_with_a_config_refuses_case_options(toy_run, capsys):
+    out, _ = toy_run
+    assert main(["run", "--config", str(out), "--option", "speed=2"]) == 2
+    assert "[options]" in capsys.readouterr().err
+
+
 def test_fit_gev_cli_json_matches_port_pirie(capsys):
     from pathlib import Path
 

@@ -185,6 +185,8 @@ def _run_config(args: argparse.Namespace):
     if args.config:
         if args.case is not None:
             raise UsageError("give a case or --config, not both (the file names its case)")
+        if _problem_options(args):
+            raise UsageError("--config takes the case's options from its [options] table")
         return RunConfig.from_toml(args.config)
     if args.case is None:
         raise UsageError("give a case (e.g. `assay run agv`) or --config FILE")
