@@ -108,6 +108,14 @@ def test_cli_run_needs_a_case_or_a_config(capsys):
     assert "--config" in capsys.readouterr().err
 
 
+def test_optimize_command_finds_the_design_a_run_optimizes_to(toy_run, tmp_path, capsys):
+    out, _ = toy_run
+    argv = ["--quiet", "optimize", "toy", "--samples", str(SMALL["samples"])]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    run_design = json.loads((out / "design.json").read_text())["flat"]
+    assert json.loads((tmp_path / "design.json").read_text())["flat"] == run_design
+
+
 def test_cli_run_with_a_config_refuses_case_options(toy_run, capsys):
     out, _ = toy_run
     assert main(["run", "--config", str(out), "--option", "speed=2"]) == 2

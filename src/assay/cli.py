@@ -140,8 +140,7 @@ def command_cases(args: argparse.Namespace) -> int:
 
 
 def command_optimize(args: argparse.Namespace) -> int:
-    import jax
-
+    from assay._keys import optimization_key
     from assay.optimize import optimize
     from assay.runs import write_optimization
 
@@ -149,7 +148,7 @@ def command_optimize(args: argparse.Namespace) -> int:
     out = Path(args.out)
     result = optimize(
         problem,
-        key=jax.random.key(args.seed),
+        key=optimization_key(args.seed),
         samples=args.samples,
         variance_weight=args.variance_weight,
         method=args.method,

@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from assay._io import atomic_write_bytes, atomic_write_json
+from assay._keys import CERTIFY, FIGURES, FIT, SENSITIVITY, optimization_key
 from assay.cases import case_module, load_problem
 from assay.certify.certificate import Certificate, certify, sensitivity
 from assay.optimize import optimize
@@ -29,9 +30,6 @@ from assay.report.html import write_report
 from assay.runs import now, versions, write_optimization
 
 logger = logging.getLogger(__name__)
-
-# Keys for the stages of a run, each folded into the run's seed key.
-_OPTIMIZE, _CERTIFY, _FIT, _FIGURES, _SENSITIVITY = 0, 1, 2, 3, 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,7 +169,7 @@ def run(
 
     result = optimize(
         problem,
-        key=jax.random.fold_in(key, _OPTIMIZE),
+        key=optimization_key(config.seed),
         samples=config.samples,
         variance_weight=config.variance_weight,
         method=config.method,
@@ -194,7 +192,7 @@ def run(
         method=config.fit,
         content=config.content,
         confidence=config.confidence,
-        fit_key=jax.random.fold_in(key, _FIT),
+        fit_key=jax.random.fold_in(key, FIT),
         executor=executor,
         problem_spec=(config.case, config.options),
     )
@@ -204,7 +202,7 @@ def run(
         certificates[label] = certify(
             problem,
             design,
-            key=jax.random.fold_in(key, _CERTIFY),
+            key=jax.random.fold_in(key, CERTIFY),
             store=out / f"maxima-{label}.npz",
             progress=_stage_progress(progress, f"certify {label}"),
             **common,
@@ -216,7 +214,7 @@ def run(
         certificates["sensitivity"] = sensitivity(
             problem,
             result.design,
-            key=jax.random.fold_in(key, _SENSITIVITY),
+            key=jax.random.fold_in(key, SENSITIVITY),
             vary=study["vary"],
             nominal=study.get("nominal"),
             store=out / "maxima-sensitivity.npz",
@@ -318,7 +316,7 @@ def write_figures(
         )
     hook = getattr(case_module(config.case), "figures", None)
     if hook is not None:
-        key = jax.random.fold_in(jax.random.key(config.seed), _FIGURES)
+        key = jax.random.fold_in(jax.random.key(config.seed), FIGURES)
         figures.update(hook(problem, designs, key, **_options_taken(hook, config.options)))
     for name, figure in figures.items():
         path = folder / name

@@ -1,8 +1,9 @@
 """Multi-seed optimization sweeps: one optimization per seed, locally or on a Ray cluster.
 
-Seed `s` optimizes with the key `fold_in(key(s), 0)`, the key `assay run` gives its optimization
-stage for seed `s`, so a sweep's row reproduces that run's optimization. Each optimization is one
-task; the problem travels as its spec (`assay.cases.load_problem`) and each worker loads it once.
+Seed `s` optimizes with `assay._keys.optimization_key(s)`, the key `assay run` gives its
+optimization stage for seed `s`, so a sweep's row reproduces that run's optimization. Each
+optimization is one task; the problem travels as its spec (`assay.cases.load_problem`) and each
+worker loads it once.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import jax
 import numpy as np
 
 from assay._io import atomic_write_json
+from assay._keys import optimization_key
 from assay._types import Design
 from assay.cases import load_problem
 from assay.certify.sampling import _check_problem_spec
@@ -27,9 +29,6 @@ from assay.executors import Executor, LocalExecutor, load_cached
 from assay.optimize import NonFiniteObjectiveError, optimize
 
 __all__ = ["SweepResult", "SweepRow", "sweep"]
-
-_OPTIMIZE_STREAM = 0
-"""The key stream of the optimization stage, as in `assay.pipeline` (`_OPTIMIZE`)."""
 
 _NOT_ALLOWED = {
     "key": "the seeds give the keys",
@@ -43,7 +42,7 @@ class SweepRow:
     """One seed's optimization.
 
     Attributes:
-        seed: the seed (key `fold_in(key(seed), 0)`).
+        seed: the seed (key `assay._keys.optimization_key(seed)`).
         objective: mean + λ variance at the result, on that seed's sample set.
         mean: mean cost at the result.
         variance: variance of the cost at the result.
@@ -135,12 +134,12 @@ def optimization_task(
     """One optimization `(spec, options, seed, optimize settings)` on whichever worker runs it.
 
     A `TaskFunction` for an executor's `map`: sweeps run one per seed, ablations one per
-    setting. Seed s uses the key `fold_in(key(s), 0)`, the one `assay run` optimizes with.
+    setting. Seed s uses `assay._keys.optimization_key(s)`, the key `assay run` optimizes with.
     """
     spec, options, seed, settings = item
     problem = load_cached(context, spec, options)
     began = time.perf_counter()
-    key = jax.random.fold_in(jax.random.key(seed), _OPTIMIZE_STREAM)
+    key = optimization_key(seed)
     try:
         result = optimize(problem, key=key, **settings)
     except NonFiniteObjectiveError as error:
@@ -176,7 +175,7 @@ def sweep(
     Args:
         spec: a built-in case name or `"path/to/file.py:factory"` (see `assay.cases`).
         options: the factory's options (`None`: none).
-        seeds: distinct integer seeds; seed `s` uses the key `fold_in(key(s), 0)`.
+        seeds: distinct integer seeds; seed `s` optimizes with `optimization_key(s)`.
         executor: `None` or `LocalExecutor()` runs the seeds here one after another; a
             `RayExecutor` runs one optimization per task on its workers.
         progress: `progress(done, total)` after each seed finishes (in finishing order).
