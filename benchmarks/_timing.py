@@ -6,6 +6,10 @@ from typing import Any
 
 import jax
 
+from assay._keys import optimization_key
+from assay.optimize import optimize
+from assay.problem import DesignProblem
+
 
 def best_of(function: Callable[[], Any], repeats: int = 20) -> float:
     """The fastest of `repeats` calls, in seconds, each blocked until its result is ready."""
@@ -23,3 +27,15 @@ def seconds(function: Callable[[], Any]) -> float:
     started = time.perf_counter()
     jax.block_until_ready(function())
     return time.perf_counter() - started
+
+
+def optimization_rows(problem: DesignProblem, samples: int) -> list[tuple[str, float, str]]:
+    """The optimization `assay run` does with seed 0 (its key, N = `samples`, λ = 0.1,
+    L-BFGS-B), timed with its compilation, and its iteration and evaluation counts."""
+    started = time.perf_counter()
+    result = optimize(problem, key=optimization_key(0), samples=samples)
+    elapsed = time.perf_counter() - started
+    return [
+        (f"optimization, {problem.name}, compile included", elapsed, "s"),
+        ("optimization iterations / evaluations", result.iterations, f"/{result.evaluations}"),
+    ]

@@ -27,8 +27,7 @@ from assay._sharding import shard_batch
 from assay.cases import agv
 from assay.certify.sampling import block_maxima
 from assay.objective import make_value_and_grad
-from assay.optimize import optimize
-from benchmarks._timing import best_of, seconds
+from benchmarks._timing import best_of, optimization_rows, seconds
 
 SAMPLES = 512
 
@@ -87,10 +86,7 @@ def _one_device_figures() -> dict[str, float]:
 def rows() -> list[tuple[str, float, str]]:
     devices = len(jax.devices())
     gradient = _gradient_figures()
-    problem = agv.problem("paper")
-    started = time.perf_counter()
-    result = optimize(problem, key=jax.random.fold_in(jax.random.key(0), 0), samples=SAMPLES)
-    optimization = time.perf_counter() - started
+    optimization = optimization_rows(agv.problem("paper"), SAMPLES)
     maxima, maxima_compile = _maxima_seconds(1000)
     single_precision, _ = _maxima_seconds(1000, "single")
     single = _one_device_figures()
@@ -100,8 +96,7 @@ def rows() -> list[tuple[str, float, str]]:
         ("value+grad speed-up from sharding", single["ad"] / gradient["ad"], "ratio"),
         ("FD / AD time for one gradient", gradient["fd"] / gradient["ad"], "ratio"),
         ("compile value+grad", gradient["compile_ad"], "s"),
-        ("optimization, paper variant, compile included", optimization, "s"),
-        ("optimization iterations / evaluations", result.iterations, f"/{result.evaluations}"),
+        *optimization,
         (f"block maxima 1000 x 1000, {devices} devices (compiled)", maxima, "s"),
         ("compile block maxima chunk (about)", maxima_compile, "s"),
         ("block maxima 1000 x 1000, 1 device (baseline)", single["maxima"], "s"),

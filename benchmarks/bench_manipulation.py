@@ -1,4 +1,5 @@
-"""Timings of the box-pushing case: objective value and gradient, forward pass, compile, memory.
+"""Timings of the box-pushing case: objective value and gradient, forward pass, compile, memory,
+and the whole optimization of `assay run manipulation --variant paper` (target < 5 min).
 
 Each timing is the best of several calls after a warm-up (compilation) call, each ended by
 `jax.block_until_ready`. Peak memory is the maximum resident set size of a fresh subprocess that
@@ -13,7 +14,7 @@ import sys
 import jax
 
 from assay.cases import manipulation
-from benchmarks._timing import best_of, seconds
+from benchmarks._timing import best_of, optimization_rows, seconds
 
 SAMPLES = 512
 REPEATS = 5
@@ -39,7 +40,8 @@ def _peak_rss_gib() -> float:
 
 
 def rows() -> list[tuple[str, float, str]]:
-    """(figure, value, unit) for the corrected variant in float64."""
+    """(figure, value, unit) for the corrected variant in float64, and the paper variant's
+    optimization."""
     x64 = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
     try:
@@ -59,6 +61,7 @@ def rows() -> list[tuple[str, float, str]]:
             (f"manipulation forward N={SAMPLES}", best_of(lambda: forward(design), REPEATS), "s"),
             ("manipulation compile value+grad", compile_s, "s"),
             (f"manipulation peak RSS value+grad N={SAMPLES}", _peak_rss_gib(), "GiB"),
+            *optimization_rows(manipulation.problem("paper"), SAMPLES),
         ]
     finally:
         jax.config.update("jax_enable_x64", x64)
