@@ -3,7 +3,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 
 import pytest
 
@@ -49,25 +48,8 @@ def test_optimize_writes_a_run_directory(capsys, tmp_path):
     assert len(history) == summary["iterations"] + 1
 
 
-def test_optimize_a_problem_file_with_an_option(capsys, tmp_path):
-    path = tmp_path / "my_problem.py"
-    path.write_text(
-        textwrap.dedent(
-            """
-            import jax.numpy as jnp
-            import numpyro.distributions as dist
-            import assay
-
-            def make(target=3.0):
-                return assay.DesignProblem(
-                    jnp.array([0.0]),
-                    exogenous={"target": dist.Normal(target, 0.1)},
-                    simulate=lambda theta, phi: theta[0] - phi["target"],
-                    cost=lambda error: error**2,
-                )
-            """
-        )
-    )
+def test_optimize_a_problem_file_with_an_option(capsys, tmp_path, target_problem):
+    path = target_problem()
     for argv, target in [([], 3.0), (["--option", "target = 1.5"], 1.5)]:
         out = tmp_path / f"run-{target}"
         status, _, _ = run(capsys, "--quiet", "optimize", f"{path}:make", *argv, "--out", str(out))

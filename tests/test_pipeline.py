@@ -1,6 +1,5 @@
 import json
 import logging
-import textwrap
 
 import numpy as np
 import pytest
@@ -59,28 +58,14 @@ def test_rerunning_a_finished_run_resumes_from_its_files(toy_run):
     assert again["optimized"]["bound"] == summary["optimized"]["bound"]
 
 
-def test_a_figures_hook_gets_only_the_case_options_it_names(tmp_path):
-    path = tmp_path / "case.py"
-    path.write_text(
-        textwrap.dedent(
-            """
-            import jax.numpy as jnp
-            import numpyro.distributions as dist
-            from matplotlib.figure import Figure
-            import assay
+def test_a_figures_hook_gets_only_the_case_options_it_names(tmp_path, target_problem):
+    path = target_problem(
+        """
+        from matplotlib.figure import Figure
 
-            def make(target=3.0):
-                return assay.DesignProblem(
-                    jnp.array([0.0]),
-                    exogenous={"target": dist.Normal(target, 0.1)},
-                    simulate=lambda theta, phi: theta[0] - phi["target"],
-                    cost=lambda error: error**2,
-                )
-
-            def figures(problem, designs, key):
-                return {"designs.png": Figure()}
-            """
-        )
+        def figures(problem, designs, key):
+            return {"designs.png": Figure()}
+        """
     )
     config = RunConfig(**{**SMALL, "case": f"{path}:make", "options": {"target": 1.0}})
     run(config, tmp_path / "run")
