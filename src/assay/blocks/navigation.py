@@ -37,6 +37,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from assay.blocks import entries as _entries
 from assay.blocks.entries import Vector
+from assay.blocks.fusion import compute_once
 
 __all__ = [
     "SELECTED_OBSTACLES",
@@ -98,6 +99,31 @@ def _select(predicate: Array, on_true: Any, on_false: Any, dtype: Any) -> Array:
     return jax.lax.select(predicate, jnp.asarray(on_true, dtype), jnp.asarray(on_false, dtype))
 
 
+def _centers_at(indices: list[Array], centers: _Centers, dtype: Any) -> list[tuple[Array, Array]]:
+    """The centres (x, y) at `indices`, the int32 results of an unrolled selection pass.
+
+    The indices are packed into one float (base a power of two, so packing and unpacking are
+    exact) and computed once (`assay.blocks.fusion`): XLA:CPU otherwise repeats the whole pass
+    in every kernel that reads a selected coordinate (four times per step in the AGV case).
+    """
+    array, pairs = centers
+    base = 1 << max(len(pairs) - 1, 1).bit_length()
+    code = jnp.zeros((), dtype)
+    for index in indices:
+        code = code * base + index.astype(dtype)
+    code = compute_once(code)
+    unpacked = []
+    for _ in indices:
+        rest = jnp.floor(code * (1.0 / base))
+        unpacked.append((code - rest * base).astype(jnp.int32))
+        code = rest
+
+    def coordinate(column: int, i: Array) -> Array:
+        return _tagged(array[:, column].at[i].get(mode="promise_in_bounds"), dtype)
+
+    return [(coordinate(0, i), coordinate(1, i)) for i in reversed(unpacked)]
+
+
 def _nearest_center(x: Array, y: Array, centers: _Centers) -> tuple[Array, Array]:
     array, pairs = centers
     if len(pairs) > _UNROLLED_MAX:
@@ -111,15 +137,13 @@ def _nearest_center(x: Array, y: Array, centers: _Centers) -> tuple[Array, Array
 
     dtype = x.dtype
     best, index = squared(0), jnp.zeros((), dtype=jnp.int32)
-    cx, cy = pairs[0]
     for i in range(1, len(pairs)):
         distance = squared(i)
         closer = distance < best
         best = _select(closer, distance, best, dtype)
         index = _select(closer, i, index, jnp.int32)
-        cx = _select(closer, pairs[i][0], cx, dtype)
-        cy = _select(closer, pairs[i][1], cy, dtype)
-    return index, jnp.stack([_tagged(cx, dtype), _tagged(cy, dtype)])
+    [(cx, cy)] = _centers_at([index], centers, dtype)
+    return index, jnp.stack([cx, cy])
 
 
 def _nearest(
@@ -185,26 +209,28 @@ def _smooth_clearance(
     def select(predicate: Array, on_true: Any, on_false: Any) -> Array:
         return _select(predicate, on_true, on_false, dtype)
 
-    best, (bx, by) = squared(0), pairs[0]
+    def index(i: int) -> Array:
+        return jnp.full((), i, jnp.int32)
+
+    best, nearest_index = squared(0), index(0)
     if len(pairs) == 1:
-        second, sx, sy = best, bx, by
+        second, second_index = best, nearest_index
     else:
-        second, (sx, sy) = squared(1), pairs[1]
+        second, second_index = squared(1), index(1)
         swap = second < best
         best, second = select(swap, second, best), select(swap, best, second)
-        bx, sx = select(swap, sx, bx), select(swap, bx, sx)
-        by, sy = select(swap, sy, by), select(swap, by, sy)
+        nearest_index, second_index = _select(swap, 1, 0, jnp.int32), _select(swap, 0, 1, jnp.int32)
     for i in range(2, len(pairs)):
         distance = squared(i)
         first = distance < best
         runner_up = distance < second
         second = select(first, best, select(runner_up, distance, second))
-        sx = select(first, bx, select(runner_up, pairs[i][0], sx))
-        sy = select(first, by, select(runner_up, pairs[i][1], sy))
+        second_index = _select(
+            first, nearest_index, _select(runner_up, i, second_index, jnp.int32), jnp.int32
+        )
         best = select(first, distance, best)
-        bx = select(first, pairs[i][0], bx)
-        by = select(first, pairs[i][1], by)
-    bx, by, sx, sy = (_tagged(v, dtype) for v in (bx, by, sx, sy))
+        nearest_index = _select(first, i, nearest_index, jnp.int32)
+    (bx, by), (sx, sy) = _centers_at([nearest_index, second_index], centers, dtype)
     radius_squared = jnp.asarray(radius, dtype=x.dtype) ** 2
     nearest_x, nearest_y = x - bx, y - by
     nearest = nearest_x * nearest_x + nearest_y * nearest_y - radius_squared

@@ -3,7 +3,8 @@
 XLA:CPU evaluates float64 `sin` and `cos` by calling the C library once per element; in the AGV
 simulation these calls took a quarter of the time. `sincos` computes both from one range
 reduction and two polynomials written in `jax.numpy`, which XLA fuses and vectorizes with the
-surrounding arithmetic. Other dtypes use `jnp.sin` and `jnp.cos`, which XLA already vectorizes.
+surrounding arithmetic; the pair is computed once (`assay.blocks.fusion`) and read by the
+kernels that use it. Other dtypes use `jnp.sin` and `jnp.cos`, which XLA already vectorizes.
 
 The float64 algorithm is the classic one of fdlibm: reduce x = k·π/2 + r with |r| <= π/4, π/2
 split in a 33-bit head (so k·head is exact for |k| < 2^20) and a tail; evaluate the minimax
@@ -19,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
+
+from assay.blocks.fusion import compute_once
 
 __all__ = ["sincos"]
 
@@ -67,9 +70,10 @@ def _float64_sincos(x: Array) -> tuple[Array, Array]:
 
 @jax.custom_jvp
 def _sincos(x: Array) -> tuple[Array, Array]:
+    # Computed once: XLA:CPU otherwise evaluates the polynomials in every kernel that reads them.
     if x.dtype == jnp.float64:
-        return _float64_sincos(x)
-    return jnp.sin(x), jnp.cos(x)
+        return compute_once(_float64_sincos(x))
+    return compute_once((jnp.sin(x), jnp.cos(x)))
 
 
 @_sincos.defjvp
