@@ -4,7 +4,7 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from assay.distributions import SinglePrecisionNormal
+from assay.distributions import SinglePrecisionNormal, _random_words, _written_out_applies
 
 
 def test_draws_are_float32_with_the_right_moments():
@@ -51,3 +51,43 @@ def test_standard_draws_follow_the_normal_law_to_the_tails(x64):
 def test_an_odd_number_of_draws_splits_the_64_bit_words_correctly():
     draws = np.asarray(SinglePrecisionNormal(0.0, 1.0).sample(jax.random.key(3), (7,)))
     assert draws.shape == (7,) and len(set(draws.tolist())) == 7
+
+
+def _bits_of_jax_random(key, count, x64):
+    """The 32-bit words `_random_words` must give: those of `jax.random.bits`, 64-bit words split
+    high half first under x64."""
+    if not x64:
+        return np.asarray(jax.random.bits(key, (count,), jnp.uint32))
+    wide = np.asarray(jax.random.bits(key, (-(-count // 2),), jnp.uint64))
+    return np.stack([wide >> np.uint64(32), wide & np.uint64(0xFFFFFFFF)], -1).reshape(-1)[:count]
+
+
+@pytest.mark.parametrize("x64", [True, False])
+@pytest.mark.parametrize("count", [1, 7, 4096])
+def test_the_written_out_hash_gives_the_bits_of_jax_random(x64, count):
+    with jax.enable_x64(x64):
+        key = jax.random.key(11)
+        assert _written_out_applies(key, count)
+        got = np.asarray(jax.jit(_random_words, static_argnums=1)(key, count))
+        expected = _bits_of_jax_random(key, count, x64)
+    assert got.dtype == np.uint32
+    np.testing.assert_array_equal(got, expected.astype(np.uint32))
+
+
+@pytest.mark.parametrize(
+    "make_key",
+    [lambda: jax.random.key(5, impl="rbg"), lambda: jax.random.PRNGKey(5)],
+    ids=["rbg key", "raw uint32 key"],
+)
+def test_other_keys_fall_back_to_jax_random(make_key):
+    with jax.enable_x64(True):
+        key = make_key()
+        assert not _written_out_applies(key, 9)
+        np.testing.assert_array_equal(_random_words(key, 9), _bits_of_jax_random(key, 9, True))
+
+
+def test_non_partitionable_counters_fall_back_to_jax_random():
+    with jax.enable_x64(False), jax.threefry_partitionable(False):
+        key = jax.random.key(5)
+        assert not _written_out_applies(key, 9)
+        np.testing.assert_array_equal(_random_words(key, 9), _bits_of_jax_random(key, 9, False))
