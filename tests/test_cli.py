@@ -35,6 +35,15 @@ def test_cases_lists_the_built_in_cases(capsys):
     assert "agv" in out and "toy" in out
 
 
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_quiet_goes_before_or_after_the_command(where):
+    from assay.cli import build_parser
+
+    argv = ["--quiet", "cases"] if where == "before" else ["cases", "--quiet"]
+    assert build_parser().parse_args(argv).quiet is True
+    assert build_parser().parse_args(["cases"]).quiet is False
+
+
 def test_optimize_writes_a_run_directory(capsys, tmp_path):
     status, out, _ = run(capsys, "--quiet", "optimize", "toy", "--out", str(tmp_path))
     assert status == 0

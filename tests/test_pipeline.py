@@ -88,6 +88,31 @@ def test_cli_run_with_config_prints_the_summary(toy_run, tmp_path, capsys):
     assert "97% bound on cost" in printed and "improvement" in printed
 
 
+def test_cli_run_settings_given_beside_a_config_override_it(toy_run, tmp_path, capsys):
+    out, _ = toy_run
+    argv = ["--quiet", "run", "--config", str(out), "--blocks", "40", "--seed", "0"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    ran = RunConfig.from_toml(tmp_path)
+    assert ran == RunConfig(**{**SMALL, "blocks": 40})
+    certificate = json.loads((tmp_path / "certificate-optimized.json").read_text())
+    assert len(certificate["maxima"]) == 40
+
+
+def test_cli_run_without_a_config_takes_the_defaults_of_run_config(monkeypatch):
+    import assay.pipeline
+
+    class RanError(Exception):
+        pass
+
+    def run_and_stop(config, *args, **kwargs):
+        raise RanError(config)
+
+    monkeypatch.setattr(assay.pipeline, "run", run_and_stop)
+    with pytest.raises(RanError) as ran:
+        main(["--quiet", "run", "toy", "--samples", "64"])
+    assert ran.value.args[0] == RunConfig(case="toy", samples=64)
+
+
 def test_cli_run_needs_a_case_or_a_config(capsys):
     assert main(["run"]) == 2
     assert "--config" in capsys.readouterr().err

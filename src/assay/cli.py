@@ -178,33 +178,42 @@ def command_optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+_RUN_SETTINGS = (
+    "samples",
+    "variance_weight",
+    "method",
+    "gradient",
+    "seed",
+    "max_iterations",
+    "metric",
+    "blocks",
+    "block_size",
+    "holdout",
+    "precision",
+    "fit",
+)
+"""The `RunConfig` fields that `run` and `ablate` take as options. Their parsers default them to
+None, so that a setting given on the command line is told apart from one left out: left out, it
+comes from `--config` or else `RunConfig`'s default."""
+
+
 def _run_config(args: argparse.Namespace):
+    """The run's configuration: `--config` (or the defaults) with the settings given here."""
+    import dataclasses
+
     from assay.pipeline import RunConfig
 
+    given = {name: getattr(args, name) for name in _RUN_SETTINGS}
+    given = {name: value for name, value in given.items() if value is not None}
     if args.config:
         if args.case is not None:
             raise UsageError("give a case or --config, not both (the file names its case)")
         if _problem_options(args):
             raise UsageError("--config takes the case's options from its [options] table")
-        return RunConfig.from_toml(args.config)
+        return dataclasses.replace(RunConfig.from_toml(args.config), **given)
     if args.case is None:
         raise UsageError("give a case (e.g. `assay run agv`) or --config FILE")
-    return RunConfig(
-        case=args.case,
-        options=_problem_options(args),
-        samples=args.samples,
-        variance_weight=args.variance_weight,
-        method=args.method,
-        gradient=args.gradient,
-        seed=args.seed,
-        max_iterations=args.max_iterations,
-        metric=getattr(args, "metric", None),
-        blocks=getattr(args, "blocks", 1000),
-        block_size=getattr(args, "block_size", 1000),
-        holdout=getattr(args, "holdout", 200),
-        precision=getattr(args, "precision", "double"),
-        fit=getattr(args, "fit", "mle"),
-    )
+    return RunConfig(case=args.case, options=_problem_options(args), **given)
 
 
 def command_run(args: argparse.Namespace) -> int:
@@ -632,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
         "extreme-value statistics.",
     )
     parser.add_argument("--version", action="version", version=f"assay {__version__}")
-    parser.add_argument("--quiet", action="store_true", help="print only results and errors")
+    quiet = "print only results and errors"
+    parser.add_argument("--quiet", action="store_true", help=quiet)
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     cases = commands.add_parser("cases", help="list the built-in cases")
@@ -658,7 +668,7 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--metric", help="metric to certify (default: the case's choice)")
         _add_executor_options(sub)
         sub.add_argument("--out", help="run directory (default runs/CASE)")
-        sub.set_defaults(handler=handler)
+        sub.set_defaults(handler=handler, **dict.fromkeys(_RUN_SETTINGS))
 
     for name, handler, text in [
         ("certify", command_certify, "bound the worst case of a metric (Algorithm 1)"),
@@ -721,6 +731,9 @@ def build_parser() -> argparse.ArgumentParser:
     new = commands.add_parser("new", help="write a commented problem file to start from")
     new.add_argument("name", help="file name, e.g. my_robot (.py is added)")
     new.set_defaults(handler=command_new)
+    for command in commands.choices.values():
+        # After the command too; left out there, it keeps the value given before the command.
+        command.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help=quiet)
     return parser
 
 
