@@ -73,7 +73,7 @@ def test_optimize_a_problem_file_with_an_option(capsys, tmp_path, target_problem
     [
         (["optimize", "nowhere"], "unknown case"),
         (["optimize", "missing.py:make"], "does not exist"),
-        (["optimize", "toy", "--samples", "1"], "samples >= 2"),
+        (["optimize", "toy", "--samples", "1"], "--samples must be an integer >= 2"),
         (["optimize", "toy", "--variant", "paper"], "does not take"),
         (["optimize", "toy", "--option", "speed=2"], "does not take the option(s) ['speed']"),
         (["optimize", "toy", "--option", "network_key"], "--option takes NAME=VALUE"),
@@ -181,3 +181,261 @@ def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypat
     studied.clear()
     status, _, _ = run(capsys, *argv[:-2], "--seed", "1", "--out", str(out))
     assert status == 0 and studied == ["gev0", "normal"]
+
+
+# --- arguments are checked before any work ------------------------------------------------------
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fails the test if an optimization, a certification or a GEV fit starts."""
+    import importlib
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("work started before the arguments were checked")
+
+    evaluator = importlib.import_module("assay.optimize.evaluator")
+    monkeypatch.setattr(evaluator.Evaluator, "__init__", refuse)
+    for module, name in [
+        ("assay.certify.certificate", "block_maxima"),
+        ("assay.certify.certificate", "slope_maxima"),
+        ("assay.certify.coverage", "coverage_study"),
+        ("assay.certify.gev", "fit_gev"),
+    ]:
+        monkeypatch.setattr(importlib.import_module(module), name, refuse)
+
+
+def refused(capsys, argv, message):
+    status, _, err = run(capsys, *argv)
+    assert status == 2, err
+    assert message in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--blocks", "-5"], "--blocks must be an integer >= 10 (a GEV fit needs at least 10"),
+        (["--block-size", "0"], "--block-size must be an integer >= 1"),
+        (["--holdout", "3"], "--holdout must be 0 (no soundness tests) or an integer >= 5"),
+        (["--samples", "0"], "--samples must be an integer >= 1, got 0"),
+        (["--samples", "1"], "--samples must be an integer >= 2 with a variance weight above 0"),
+        (["--variance-weight", "-1"], "--variance-weight must be a finite number >= 0"),
+        (["--max-iterations", "0"], "--max-iterations must be an integer >= 1"),
+        (["--seed", "-1"], "--seed must be an integer in [0, 2**63), got -1"),
+        (["--metric", "speed"], "--metric must be a metric of toy: ['cost', 'peak'], got 'speed'"),
+        (["--option", "gain=[1, 2]"], "--option must be a table of the case's factory options"),
+        (["--option", "gain=2"], "does not take the option(s) ['gain']"),
+    ],
+)
+@pytest.mark.parametrize("command", ["run", "ablate"])
+def test_run_and_ablate_refuse_bad_settings_before_any_work(
+    capsys, tmp_path, no_work, command, argv, message
+):
+    out = tmp_path / "run"
+    refused(capsys, [command, "toy", *argv, "--out", str(out)], message)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ('method = "BFGS"', "method must be one of ['L-BFGS-B', 'SLSQP', 'trust-constr', 'adam']"),
+        ('fit = "map"', 'fit must be "mle" (maximum likelihood) or "bayes" (NUTS)'),
+        ("content = 1.5", "content must be a number in (0, 1), e.g. 0.97, got 1.5"),
+        ("confidence = 0", "confidence must be a number in (0, 1)"),
+        ("blocks = 10.5", "blocks must be an integer >= 10"),
+        ('gradient = "cd"', 'gradient must be "ad" (automatic differentiation) or "fd"'),
+        ("options = 3", "options must be a table of the case's factory options"),
+    ],
+)
+def test_run_refuses_a_bad_config_file_naming_the_file(capsys, tmp_path, no_work, setting, message):
+    config = tmp_path / "run.toml"
+    config.write_text(f'case = "toy"\n{setting}\n')
+    out = tmp_path / "run"
+    err = refused(capsys, ["run", "--config", str(config), "--out", str(out)], message)
+    assert str(config) in err
+    assert not out.exists()
+
+
+def test_run_names_the_output_folder_it_cannot_write(capsys, tmp_path, no_work):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    refused(capsys, ["run", "toy", "--out", str(blocker)], "--out must be a folder assay can")
+    refused(capsys, ["run", "toy", "--out", str(blocker / "run")], f"({blocker} is a file)")
+    assert sorted(tmp_path.iterdir()) == [blocker] and blocker.read_text() == "not a folder"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into any folder")
+def test_run_refuses_a_folder_it_may_not_write(capsys, tmp_path, no_work):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    refused(capsys, ["run", "toy", "--out", str(locked / "run")], "is not writable")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--samples", "0"], "--samples must be an integer >= 1"),
+        (["--max-iterations", "0"], "--max-iterations must be an integer >= 1"),
+        (["--variance-weight", "nan"], "--variance-weight must be a finite number >= 0"),
+        (["--seed", "-3"], "--seed must be an integer in [0, 2**63)"),
+    ],
+)
+def test_optimize_refuses_bad_settings_before_any_work(capsys, tmp_path, no_work, argv, message):
+    out = tmp_path / "run"
+    refused(capsys, ["optimize", "toy", *argv, "--out", str(out)], message)
+    assert not out.exists()
+
+
+def test_optimize_refuses_an_output_that_is_a_file(capsys, tmp_path, no_work):
+    blocker = tmp_path / "design.json"
+    blocker.write_text("{}")
+    refused(capsys, ["optimize", "toy", "--out", str(blocker)], "it is a file")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--samples", "0"], "--samples must be an integer >= 1"),
+        (["--seeds=-1..2"], "--seeds must be integers in [0, 2**63), got [-1]"),
+    ],
+)
+def test_sweep_refuses_bad_settings_before_any_work(capsys, tmp_path, no_work, argv, message):
+    out = tmp_path / "sweep.json"
+    refused(capsys, ["sweep", "toy", *argv, "--out", str(out)], message)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sweep_refuses_a_store_that_is_a_folder(capsys, tmp_path, no_work):
+    refused(capsys, ["sweep", "toy", "--out", str(tmp_path)], "(it is a folder)")
+
+
+@pytest.mark.parametrize(
+    ("command", "argv", "message"),
+    [
+        ("certify", ["--level", "1.5"], "--level must be a number in (0, 1), e.g. 0.97, got 1.5"),
+        ("certify", ["--blocks", "5"], "--blocks must be an integer >= 10"),
+        ("certify", ["--block-size", "0"], "--block-size must be an integer >= 1"),
+        ("certify", ["--holdout", "2"], "--holdout must be 0 (no soundness tests) or"),
+        ("certify", ["--seed", "-1"], "--seed must be an integer in [0, 2**63)"),
+        ("certify", ["--metric", "speed"], "--metric must be a metric of toy: ['cost', 'peak']"),
+        ("certify", ["--design", "nowhere.json"], "design file nowhere.json does not exist"),
+        ("sensitivity", ["--level", "0"], "--level must be a number in (0, 1)"),
+        (
+            "sensitivity",
+            ["--vary", "noise,nose"],
+            "--vary must be comma-separated exogenous names of toy: ['initial_state', 'noise']",
+        ),
+    ],
+)
+def test_certify_and_sensitivity_refuse_bad_settings_before_any_work(
+    capsys, tmp_path, no_work, command, argv, message
+):
+    out = tmp_path / "certificate"
+    refused(capsys, [command, "toy", *argv, "--out", str(out)], message)
+    assert not out.exists()
+
+
+def test_a_sensitivity_refused_by_the_library_leaves_no_folder(capsys, tmp_path):
+    # The missing nominal values are found by `sensitivity` itself, before any block runs;
+    # the command makes no folder of its own, so nothing is left behind.
+    out = tmp_path / "certificate"
+    sizes = ["--blocks", "20", "--block-size", "10", "--holdout", "5"]
+    refused(capsys, ["sensitivity", "toy", "--vary", "noise", *sizes, "--out", str(out)], "nominal")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--parents", "gev0,nrmal"], "--parents: unknown parent(s) ['nrmal']; the known parents"),
+        (["--parents", "gev0, gev0"], "--parents names ['gev0'] more than once"),
+        (["--parents", ","], "--parents: no parent named"),
+        (["--level", "1"], "--level must be a number in (0, 1)"),
+        (["--blocks", "9"], "--blocks must be an integer >= 10"),
+        (["--repetitions", "0"], "--repetitions must be an integer >= 1"),
+    ],
+)
+def test_coverage_refuses_bad_settings_before_any_work(capsys, tmp_path, no_work, argv, message):
+    out = tmp_path / "coverage.json"
+    err = refused(capsys, ["coverage", *argv, "--out", str(out)], message)
+    if "unknown parent" in message:
+        from assay.certify.coverage import PARENTS
+
+        assert str(sorted(PARENTS)) in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_coverage_parents_may_have_spaces_and_default_to_all():
+    from assay.cli import _parents
+
+    known = ["normal", "gev0", "uniform"]
+    assert _parents(" gev0 , normal,", known) == ["gev0", "normal"]
+    assert _parents(None, known) == sorted(known)
+
+
+# --- fit-gev: which rows are wrong --------------------------------------------------------------
+
+
+def test_fit_gev_names_the_rows_that_are_nan_or_infinite(tmp_path, capsys, no_work):
+    values = [str(1.0 + 0.1 * i) for i in range(20)]
+    values[2], values[16], values[18] = "nan", "inf", "-Infinity"
+    path = tmp_path / "maxima.csv"
+    path.write_text("maxima\n" + "\n".join(values) + "\n")
+    err = refused(
+        capsys, ["fit-gev", str(path)], "rows 3, 17, 19 of column 'maxima' are NaN or infinite"
+    )
+    assert str(path) in err
+
+
+def test_fit_gev_counts_data_rows_from_1_with_empty_cells_and_blank_lines(
+    tmp_path, capsys, no_work
+):
+    # Data rows 1..12 of column b; row 2's b is empty, row 5 is a blank line, row 9 is NaN.
+    rows = [f"{i},{1.0 + i}" for i in range(1, 13)]
+    rows[1], rows[4], rows[8] = "2,", "", "9,NaN"
+    path = tmp_path / "maxima.csv"
+    path.write_text("a,b\n" + "\n".join(rows) + "\n")
+    refused(
+        capsys, ["fit-gev", str(path), "--column", "b"], "row 9 of column 'b' is NaN or infinite"
+    )
+
+
+def test_fit_gev_names_the_rows_that_are_not_numbers(tmp_path, capsys, no_work):
+    values = [str(i) for i in range(15)]
+    values[0], values[6] = "high", "1,5"
+    path = tmp_path / "maxima.csv"
+    path.write_text("maxima\n" + "\n".join(f'"{v}"' for v in values) + "\n")
+    refused(capsys, ["fit-gev", str(path)], "rows 1, 7 of column 'maxima' are not numbers")
+    path.write_text("maxima\n" + "\n".join(["nan"] * 30) + "\n")
+    refused(capsys, ["fit-gev", str(path)], "rows 1, 2, 3, 4, 5, 6, 7, 8, 9, 10 and 20 more of")
+
+
+def test_fit_gev_checks_the_level_before_reading(tmp_path, capsys, no_work):
+    refused(capsys, ["fit-gev", str(tmp_path / "none.csv"), "--level", "1.2"], "--level must be")
+    refused(capsys, ["fit-gev", str(tmp_path)], f"cannot read {tmp_path}")
+
+
+def test_fit_gev_fits_with_the_fit_key_of_a_run(tmp_path, capsys, monkeypatch):
+    import importlib
+
+    import jax
+
+    from assay import _keys
+
+    gev = importlib.import_module("assay.certify.gev")
+    seen = []
+    real = gev.fit_gev
+
+    def spy(data, method, key=None, **kwargs):
+        seen.append(key)
+        return real(data, method, key=key, **kwargs)
+
+    monkeypatch.setattr(gev, "fit_gev", spy)
+    path = tmp_path / "maxima.csv"
+    path.write_text("m\n" + "\n".join(str(1.0 + 0.37 * (i % 7) + 0.01 * i) for i in range(30)))
+    assert main(["fit-gev", str(path), "--seed", "3", "--json"]) == 0
+    expected = jax.random.key_data(_keys.fit_key(3))
+    assert (jax.random.key_data(seen[0]) == expected).all()

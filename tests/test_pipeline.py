@@ -1,6 +1,7 @@
 import json
 import logging
 
+import jax
 import numpy as np
 import pytest
 
@@ -232,3 +233,175 @@ def test_an_ablation_of_another_configuration_starts_afresh(tmp_path):
     first = ablate(RunConfig(case="toy", samples=64), tmp_path)
     second = ablate(RunConfig(case="toy", samples=32), tmp_path)
     assert first[0]["mean"] != second[0]["mean"]
+
+
+# --- streams: the command line certifies on the streams of a run --------------------------------
+
+
+class StoppedError(Exception):
+    pass
+
+
+def test_cli_certify_and_sensitivity_use_the_streams_of_a_run(
+    toy_run, tmp_path, target_problem, monkeypatch
+):
+    import importlib
+
+    import assay.pipeline
+    from assay import _keys
+    from assay.certify.certificate import Certificate
+
+    def data(key):
+        return np.asarray(jax.random.key_data(key)).tolist()
+
+    # The keys `run` gives each certificate (certification stubbed: a saved certificate of
+    # the toy run stands in, and the run stops at its sensitivity study).
+    seen = {}
+    saved = Certificate.load(toy_run[0] / "certificate-initial.json")
+
+    def recorder(kind, result):
+        def record(problem, design, **kwargs):
+            seen.setdefault(kind, []).append((data(kwargs["key"]), data(kwargs["fit_key"])))
+            if result is None:
+                raise StoppedError
+            return result
+
+        return record
+
+    monkeypatch.setattr(assay.pipeline, "certify", recorder("certify", saved))
+    monkeypatch.setattr(assay.pipeline, "sensitivity", recorder("sensitivity", None))
+    path = target_problem('SENSITIVITY = {"vary": ["target"]}\n')
+    spec = f"{path}:make"
+    with pytest.raises(StoppedError):
+        run(RunConfig(case=spec, samples=8, max_iterations=3, seed=5), tmp_path / "run")
+    # ...and the keys `assay certify` and `assay sensitivity` give theirs for the same seed.
+    certificate = importlib.import_module("assay.certify.certificate")
+    monkeypatch.setattr(certificate, "certify", recorder("cli certify", None))
+    monkeypatch.setattr(certificate, "sensitivity", recorder("cli sensitivity", None))
+    for command in ("certify", "sensitivity"):
+        with pytest.raises(StoppedError):
+            main(["--quiet", command, spec, "--seed", "5", "--out", str(tmp_path / "cli")])
+    fit = data(_keys.fit_key(5))
+    assert seen["certify"] == [(data(_keys.certification_key(5)), fit)] * 2
+    assert seen["sensitivity"] == [(data(_keys.sensitivity_key(5)), fit)]
+    assert seen["cli certify"] == seen["certify"][:1]
+    assert seen["cli sensitivity"] == seen["sensitivity"]
+
+
+def test_cli_certify_of_a_run_design_reproduces_its_certificate(toy_run, tmp_path):
+    out, _ = toy_run
+    sizes = ["--blocks", str(SMALL["blocks"]), "--block-size", str(SMALL["block_size"])]
+    sizes += ["--holdout", str(SMALL["holdout"]), "--seed", "0"]
+    design = ["--design", str(out / "design.json")]
+    assert main(["--quiet", "certify", "toy", *design, *sizes, "--out", str(tmp_path)]) == 0
+    ran = json.loads((out / "certificate-optimized.json").read_text())
+    cli = json.loads((tmp_path / "certificate-worst-case.json").read_text())
+    for field in ("key_data", "fit_key_data"):
+        assert cli["provenance"][field] == ran["provenance"][field], field
+    assert cli["maxima"] == ran["maxima"] and cli["bound"] == ran["bound"]
+
+
+# --- settings are checked before any work -------------------------------------------------------
+
+
+@pytest.fixture
+def no_optimization(monkeypatch):
+    import assay.pipeline
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the optimization started before the settings were checked")
+
+    monkeypatch.setattr(assay.pipeline, "optimize", refuse)
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        (dict(blocks=-5), "blocks must be an integer >= 10 (a GEV fit needs at least 10 block"),
+        (dict(block_size=0), "block_size must be an integer >= 1"),
+        (dict(holdout=4), "holdout must be 0 (no soundness tests) or an integer >= 5, got 4"),
+        (dict(samples=1), "samples must be an integer >= 2 with a variance weight above 0"),
+        (dict(content=0.0), "content must be a number in (0, 1), e.g. 0.97, got 0.0"),
+        (dict(confidence=True), "confidence must be a number in (0, 1)"),
+        (dict(method="BFGS"), "method must be one of ['L-BFGS-B', 'SLSQP', 'trust-constr'"),
+        (dict(fit="laplace"), 'fit must be "mle" (maximum likelihood) or "bayes" (NUTS)'),
+        (dict(seed=2**63), "seed must be an integer in [0, 2**63)"),
+        (dict(options={"target": [1.0]}), "options must be a table of the case's factory"),
+        (dict(case=""), "case must be a built-in case name or path/to/file.py:factory"),
+    ],
+)
+def test_a_run_config_refuses_a_bad_value_naming_it(settings, message):
+    from assay.pipeline import SettingError
+
+    with pytest.raises(SettingError) as refused:
+        RunConfig(**{**SMALL, **settings})
+    assert message in str(refused.value)
+    assert refused.value.setting == next(iter(settings))
+
+
+def test_samples_of_one_are_fine_without_a_variance_weight():
+    RunConfig(**{**SMALL, "samples": 1, "variance_weight": 0.0})
+
+
+@pytest.mark.parametrize("job", ["run", "ablate"])
+def test_a_run_refused_at_validation_leaves_no_files(tmp_path, no_optimization, job):
+    import assay.pipeline
+    from assay.pipeline import SettingError
+
+    out = tmp_path / "deep" / "run"
+    with pytest.raises(SettingError, match=r"metric must be a metric of toy: \['cost', 'peak'\]"):
+        getattr(assay.pipeline, job)(RunConfig(**{**SMALL, "metric": "speed"}), out)
+    with pytest.raises(ValueError, match="does not take the option"):
+        getattr(assay.pipeline, job)(RunConfig(**{**SMALL, "options": {"speed": 2}}), out)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_method_that_cannot_honour_constraints_is_refused_at_validation(
+    tmp_path, target_problem, no_optimization
+):
+    from assay.pipeline import SettingError
+
+    path = target_problem(
+        """
+        import dataclasses
+
+        def make_constrained():
+            return dataclasses.replace(make(), constraints=lambda theta: theta)
+        """
+    )
+    config = RunConfig(**{**SMALL, "case": f"{path}:make_constrained"})
+    with pytest.raises(SettingError, match=r"method must be one of \['SLSQP', 'trust-constr'\]"):
+        run(config, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_check_output_says_why_a_path_cannot_be_written(tmp_path):
+    from assay.pipeline import SettingError, check_output
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert check_output(tmp_path / "new" / "folder") == tmp_path / "new" / "folder"
+    assert check_output(tmp_path / "new" / "store.json", kind="file").name == "store.json"
+    for path, kind, reason in [
+        (blocker, "folder", "(it is a file)"),
+        (blocker / "run", "folder", f"({blocker} is a file)"),
+        (tmp_path, "file", "(it is a folder)"),
+        (blocker / "store.json", "file", f"({blocker} is a file)"),
+    ]:
+        with pytest.raises(SettingError) as refused:
+            check_output(path, kind=kind)
+        assert refused.value.setting == "out" and str(refused.value).endswith(reason)
+    assert not (tmp_path / "new").exists()
+
+
+def test_a_setting_error_survives_pickling():
+    import pickle
+
+    from assay.pipeline import SettingError
+
+    error = pickle.loads(pickle.dumps(SettingError("blocks", 3, "an integer >= 10", "why")))
+    assert (error.setting, error.given, str(error)) == (
+        "blocks",
+        3,
+        "blocks must be an integer >= 10, got 3 (why)",
+    )

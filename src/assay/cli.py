@@ -139,13 +139,22 @@ def command_cases(args: argparse.Namespace) -> int:
     return 0
 
 
+def _optimize_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The optimizer's settings of `optimize` and `sweep`, by `RunConfig` field name."""
+    names = ("samples", "variance_weight", "method", "gradient", "max_iterations")
+    return {name: getattr(args, name) for name in names}
+
+
 def command_optimize(args: argparse.Namespace) -> int:
     from assay._keys import optimization_key
     from assay.optimize import optimize
+    from assay.pipeline import check_output, check_settings
     from assay.runs import write_optimization
 
+    check_settings(**_optimize_settings(args), seed=args.seed)
     problem = _load(args)
-    out = Path(args.out)
+    check_settings(problem, method=args.method)
+    out = check_output(args.out)
     result = optimize(
         problem,
         key=optimization_key(args.seed),
@@ -222,6 +231,7 @@ def command_run(args: argparse.Namespace) -> int:
 
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}")
+    config.validate(out)  # before a cluster starts; `run` checks again, at no cost
     executor = _executor(args)
     try:
         if executor is None:
@@ -267,6 +277,7 @@ def command_ablate(args: argparse.Namespace) -> int:
 
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}-ablation")
+    config.validate(out)  # before a cluster starts; `ablate` checks again, at no cost
     executor = _executor(args)
     try:
         if executor is None:
@@ -295,23 +306,48 @@ def command_ablate(args: argparse.Namespace) -> int:
 
 
 def _certify_common(args: argparse.Namespace, kind: str) -> int:
-    import jax
-
+    from assay import _keys
     from assay.certify.certificate import certify, sensitivity
+    from assay.pipeline import SettingError, check_output, check_settings
+    from assay.progress import SimulationProgress
     from assay.runs import load_design
 
+    check_settings(
+        metric=args.metric,
+        blocks=args.blocks,
+        block_size=args.block_size,
+        holdout=args.holdout,
+        precision=args.precision,
+        fit=args.method,
+        content=args.level,
+        confidence=args.level,
+        seed=args.seed,
+    )
     problem = _load(args)
+    check_settings(problem, metric=args.metric)
     design = load_design(args.design, problem) if args.design else problem.design
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    key = jax.random.key(args.seed)
-    from assay.progress import SimulationProgress
-
+    vary = None
+    if kind == "sensitivity" and args.vary:
+        vary = [name.strip() for name in args.vary.split(",") if name.strip()]
+        unknown = sorted(set(vary) - set(problem.exogenous))
+        if unknown or not vary:
+            raise SettingError(
+                "vary",
+                args.vary,
+                f"comma-separated exogenous names of {problem.name}: {sorted(problem.exogenous)}",
+                f"unknown: {unknown}" if unknown else "no name given",
+            )
+    # The certificate's folder is made when the first blocks are saved, so a command refused
+    # before then leaves nothing behind.
+    out = check_output(args.out)
+    # The streams of `assay run` with this seed: the same blocks, and a fit key that is no
+    # block's key.
+    stream = _keys.sensitivity_key if kind == "sensitivity" else _keys.certification_key
     common = dict(
         progress=None if args.quiet else SimulationProgress(kind),
         executor=_executor(args),
         problem_spec=(args.case, _problem_options(args)),
-        key=key,
+        key=stream(args.seed),
         metric=args.metric,
         blocks=args.blocks,
         block_size=args.block_size,
@@ -321,14 +357,13 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         content=args.level,
         confidence=args.level,
         store=out / f"maxima-{kind}.npz",
-        fit_key=jax.random.fold_in(key, 1),
+        fit_key=_keys.fit_key(args.seed),
     )
     try:
         if kind == "sensitivity":
             from assay.cases import case_module
 
             study = getattr(case_module(args.case), "SENSITIVITY", None) or {}
-            vary = [name.strip() for name in args.vary.split(",")] if args.vary else None
             certificate = sensitivity(
                 problem,
                 design,
@@ -359,49 +394,92 @@ def command_sensitivity(args: argparse.Namespace) -> int:
     return _certify_common(args, "sensitivity")
 
 
+def _rows(numbers: Sequence[int]) -> str:
+    """`row 3` or `rows 3, 17`: at most ten listed, then how many more."""
+    listed = ", ".join(str(number) for number in numbers[:10])
+    more = f" and {len(numbers) - 10} more" if len(numbers) > 10 else ""
+    return f"{'row' if len(numbers) == 1 else 'rows'} {listed}{more}"
+
+
 def _read_column(path: str, column: str | None, negate: bool):
+    """The numbers of one column of a CSV file with a header; empty cells are skipped.
+
+    Rows are counted as data rows from 1 (the first row under the header), blank lines
+    included, as a spreadsheet shows them below its header row.
+    """
     import csv
+    import math
 
     import numpy as np
 
     try:
         with open(path, newline="") as file:
-            rows = list(csv.DictReader(file))
+            table = list(csv.reader(file))
     except FileNotFoundError:
         raise UsageError(f"{path} does not exist") from None
     except (UnicodeDecodeError, csv.Error) as error:
         raise UsageError(f"{path} is not a CSV file: {error}") from None
-    if not rows:
+    except OSError as error:
+        raise UsageError(f"cannot read {path}: {error.strerror or error}") from None
+    while table and not table[0]:
+        table.pop(0)  # blank lines above the header
+    header, data = (table[0], table[1:]) if table else ([], [])
+    if not any(data):
         raise UsageError(f"{path} has no data rows under a header")
-    columns = list(rows[0])
     if column is None:
-        if len(columns) != 1:
-            raise UsageError(f"{path} has columns {columns}: choose one with --column")
-        column = columns[0]
-    if column not in columns:
-        raise UsageError(f"{path} has no column {column!r}; its columns are {columns}")
-    try:
-        values = np.array([float(row[column]) for row in rows if row[column].strip() != ""])
-    except (TypeError, ValueError):
-        raise UsageError(f"column {column!r} of {path} has values that are not numbers") from None
-    if values.size < 10:
+        if len(header) != 1:
+            raise UsageError(f"{path} has columns {header}: choose one with --column")
+        column = header[0]
+    if column not in header:
+        raise UsageError(f"{path} has no column {column!r}; its columns are {header}")
+    index = header.index(column)
+    values, not_numbers, nonfinite = [], [], []
+    for number, row in enumerate(data, start=1):
+        text = row[index].strip() if index < len(row) else ""
+        if not text:
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            not_numbers.append((number, text))
+            continue
+        if not math.isfinite(value):
+            nonfinite.append(number)
+        values.append(value)
+    counted = "data rows counted from 1 under the header"
+    if not_numbers:
+        numbers = [number for number, _ in not_numbers]
+        verb = "is" if len(numbers) == 1 else "are"
         raise UsageError(
-            f"column {column!r} of {path} has {values.size} values; at least 10 needed"
+            f"{path}: {_rows(numbers)} of column {column!r} {verb} not numbers "
+            f"(first: {not_numbers[0][1]!r}; {counted})"
         )
-    if np.ptp(values) == 0:
+    if nonfinite:
+        verb = "is" if len(nonfinite) == 1 else "are"
+        raise UsageError(
+            f"{path}: {_rows(nonfinite)} of column {column!r} {verb} NaN or infinite "
+            f"({counted}); a GEV is fitted to finite maxima only"
+        )
+    if len(values) < 10:
+        raise UsageError(
+            f"column {column!r} of {path} has {len(values)} values; at least 10 needed"
+        )
+    array = np.array(values)
+    if np.ptp(array) == 0:
         raise UsageError(f"column {column!r} of {path} is constant; a GEV cannot be fitted")
-    return -values if negate else values
+    return -array if negate else array
 
 
 def command_fit_gev(args: argparse.Namespace) -> int:
     import json
 
-    import jax
-
+    from assay._keys import fit_key
     from assay.certify.gev import fit_gev
+    from assay.pipeline import check_settings
 
+    check_settings(content=args.level, confidence=args.level, seed=args.seed)
     values = _read_column(args.file, args.column, args.negate)
-    fit = fit_gev(values, args.method, key=jax.random.key(args.seed))
+    fit = fit_gev(values, args.method, key=fit_key(args.seed))
     bound = fit.bound(content=args.level, confidence=args.level)
     record = {
         "mu": fit.mu,
@@ -436,17 +514,38 @@ def command_fit_gev(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parents(text: str | None, known: Sequence[str]) -> list[str]:
+    """The parents `--parents` names (all known ones when it is not given)."""
+    if not text:
+        return sorted(known)
+    parents = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in dict.fromkeys(parents) if name not in known]
+    if unknown or not parents:
+        found = f"unknown parent(s) {unknown}" if unknown else "no parent named"
+        raise UsageError(f"--parents: {found}; the known parents are {sorted(known)}")
+    repeated = sorted({name for name in parents if parents.count(name) > 1})
+    if repeated:
+        raise UsageError(f"--parents names {repeated} more than once; give each parent once")
+    return parents
+
+
 def command_coverage(args: argparse.Namespace) -> int:
-    import jax
-
     from assay._io import atomic_write_json
+    from assay._keys import coverage_key
     from assay.certify.coverage import PARENTS, coverage_study
+    from assay.pipeline import check_output, check_settings
 
-    parents = args.parents.split(",") if args.parents else sorted(PARENTS)
-    unknown = sorted(set(parents) - set(PARENTS))
-    if unknown:
-        raise UsageError(f"unknown parent(s) {unknown}; choose from {sorted(PARENTS)}")
-    out = Path(args.out) if args.out else None
+    check_settings(
+        blocks=args.blocks,
+        block_size=args.block_size,
+        content=args.level,
+        confidence=args.level,
+        seed=args.seed,
+    )
+    if args.repetitions < 1:
+        raise UsageError(f"--repetitions must be an integer >= 1, got {args.repetitions}")
+    parents = _parents(args.parents, list(PARENTS))
+    out = check_output(args.out, kind="file") if args.out else None
     results = _stored_coverage(out)
     executor = _executor(args)
     rows = []
@@ -466,7 +565,7 @@ def command_coverage(args: argparse.Namespace) -> int:
             try:
                 result = coverage_study(
                     parent,
-                    key=jax.random.fold_in(jax.random.key(args.seed), index),
+                    key=coverage_key(args.seed, index),
                     block_size=args.block_size,
                     blocks=args.blocks,
                     repetitions=args.repetitions,
@@ -534,9 +633,17 @@ def _seeds(text: str) -> list[int]:
 
 def command_sweep(args: argparse.Namespace) -> int:
     from assay._io import atomic_write_json
+    from assay._keys import SEED_LIMIT
+    from assay.pipeline import check_output, check_settings
     from assay.sweep import sweep
 
+    check_settings(**_optimize_settings(args))
     seeds = _seeds(args.seeds)
+    bad = [seed for seed in seeds if not 0 <= seed < SEED_LIMIT]
+    if bad:
+        raise UsageError(f"--seeds must be integers in [0, 2**63), got {bad}")
+    if args.out:
+        check_output(args.out, kind="file")
     executor = _executor(args)
     try:
         result = sweep(
@@ -698,7 +805,12 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--negate", action="store_true", help="fit -x (minima as maxima)")
     fit.add_argument("--method", choices=("mle", "bayes"), default="mle")
     fit.add_argument("--level", type=float, default=0.97, help="content and confidence")
-    fit.add_argument("--seed", type=int, default=0, help="seed for bayes")
+    fit.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed for bayes: the fit key of `assay run` and `assay certify` with this seed (0)",
+    )
     fit.add_argument("--json", action="store_true", help="print one JSON object")
     fit.set_defaults(handler=command_fit_gev)
 
@@ -737,6 +849,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+_LEVEL_AND_FIT_OPTIONS = {"fit": "--method", "content": "--level", "confidence": "--level"}
+"""The options of `certify`, `sensitivity`, `fit-gev` and `coverage` whose `RunConfig` names
+differ: their `--method` is the fit's, and `--level` sets both content and confidence."""
+
+
+def _option_name(args: argparse.Namespace, setting: str) -> str:
+    """What the user called a setting: its option where it came from the command line."""
+    if args.command in ("run", "ablate"):
+        if setting in _RUN_SETTINGS:
+            given = getattr(args, setting, None) is not None
+            return "--" + setting.replace("_", "-") if given else setting
+        # Else from --config (whose errors name the file) or RunConfig's default.
+        return {"out": "--out", "options": "--option"}.get(setting, setting)
+    fits = args.command in ("certify", "sensitivity", "fit-gev", "coverage")
+    if fits and setting in _LEVEL_AND_FIT_OPTIONS:
+        return _LEVEL_AND_FIT_OPTIONS[setting]
+    return "--" + setting.replace("_", "-")
+
+
+def _error_message(args: argparse.Namespace, error: ValueError) -> str:
+    """The error in one line; a refused setting named as the option the user gave."""
+    pipeline = sys.modules.get("assay.pipeline")
+    if pipeline is not None and isinstance(error, pipeline.SettingError):
+        return error.named(_option_name(args, error.setting))
+    return str(error)
+
+
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
     """Stop on SIGTERM (a scheduler's or `kill`'s) as on Ctrl-C: saving what was done."""
@@ -765,7 +904,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with _sigterm_as_interrupt():
             return handler(args)
     except ValueError as error:
-        print(f"assay: error: {error}", file=sys.stderr)
+        print(f"assay: error: {_error_message(args, error)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("assay: interrupted", file=sys.stderr)

@@ -2,6 +2,12 @@
 
 `run` and `ablate` take a `RunConfig`, which is what `assay run --config run.toml` reads and what
 every run directory stores as `config.toml`, so a run can be reproduced from its directory.
+
+Every setting is checked before any work starts: its value when the `RunConfig` is made
+(`check_settings`, which the command line also uses for the settings of its other commands), the
+problem, the metric and the run directory in `RunConfig.validate`, which `run` and `ablate` call
+first, so a refused run writes nothing. A setting that is not allowed raises `SettingError`, a
+`ValueError` that names the setting and what it allows.
 """
 
 from __future__ import annotations
@@ -11,25 +17,224 @@ import hashlib
 import inspect
 import json
 import logging
+import math
+import os
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
+from assay import _keys
 from assay._io import atomic_write_bytes, atomic_write_json
-from assay._keys import CERTIFY, FIGURES, FIT, SENSITIVITY, optimization_key
 from assay.cases import case_module, load_problem
 from assay.certify.certificate import Certificate, certify, sensitivity
-from assay.optimize import optimize
+from assay.objective import GRADIENTS
+from assay.optimize import CONSTRAINED_METHODS, METHODS, optimize
 from assay.problem import DesignProblem
 from assay.report.html import write_report
 from assay.runs import now, versions, write_optimization
 
 logger = logging.getLogger(__name__)
+
+
+# --- settings -----------------------------------------------------------------------------------
+
+
+class SettingError(ValueError):
+    """A setting that is not allowed: which one, what was given and what is allowed.
+
+    `str(error)` names the setting as `RunConfig` does (`block_size`); `named` names it as the
+    caller knows it (the command line: `--block-size`).
+
+    Attributes:
+        setting: the setting's name (a `RunConfig` field, or `out` for the output).
+        given: the value given.
+        allowed: what is allowed, a phrase that follows "must be".
+        reason: why the value is refused, where "must be" does not say it all; else "".
+
+    Example:
+        >>> error = SettingError("block_size", 0, "an integer >= 1")
+        >>> str(error), error.named("--block-size")
+        ('block_size must be an integer >= 1, got 0', '--block-size must be an integer >= 1, got 0')
+    """
+
+    def __init__(self, setting: str, given: Any, allowed: str, reason: str = "") -> None:
+        self.setting, self.given, self.allowed, self.reason = setting, given, allowed, reason
+        super().__init__(self.named(setting))
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return SettingError, (self.setting, self.given, self.allowed, self.reason)
+
+    def named(self, name: str) -> str:
+        """The message, with the setting called `name`."""
+        text = f"{name} must be {self.allowed}, got {self.given!r}"
+        return f"{text} ({self.reason})" if self.reason else text
+
+
+def _integer(minimum: int) -> Callable[[Any], bool]:
+    def check(value: Any) -> bool:
+        integer = not isinstance(value, bool) and isinstance(value, int | np.integer)
+        return integer and bool(value >= minimum)
+
+    return check
+
+
+def _number(value: Any) -> bool:
+    return (
+        not isinstance(value, bool)
+        and isinstance(value, int | float | np.integer | np.floating)
+        and math.isfinite(value)
+    )
+
+
+def _level(value: Any) -> bool:
+    return _number(value) and 0.0 < value < 1.0
+
+
+def _name(value: Any) -> bool:
+    return isinstance(value, str) and value.strip() != ""
+
+
+def _options(value: Any) -> bool:
+    return isinstance(value, Mapping) and all(
+        isinstance(name, str) and isinstance(option, bool | int | float | str)
+        for name, option in value.items()
+    )
+
+
+_SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "case": (_name, "a built-in case name or path/to/file.py:factory"),
+    "options": (
+        _options,
+        "a table of the case's factory options with numbers, booleans or text as values",
+    ),
+    "samples": (_integer(1), "an integer >= 1"),
+    "variance_weight": (lambda v: _number(v) and v >= 0, "a finite number >= 0"),
+    "method": (lambda v: v in METHODS, f"one of {list(METHODS)}"),
+    "gradient": (
+        lambda v: v in GRADIENTS,
+        '"ad" (automatic differentiation) or "fd" (finite differences)',
+    ),
+    "seed": (lambda v: _integer(0)(v) and v < _keys.SEED_LIMIT, "an integer in [0, 2**63)"),
+    "max_iterations": (_integer(1), "an integer >= 1"),
+    "metric": (
+        lambda v: v is None or _name(v),
+        "a metric name (left out: the case's own choice, else cost)",
+    ),
+    "blocks": (_integer(10), "an integer >= 10 (a GEV fit needs at least 10 block maxima)"),
+    "block_size": (_integer(1), "an integer >= 1 (simulations per block)"),
+    "holdout": (
+        lambda v: _integer(0)(v) and (v == 0 or v >= 5),
+        "0 (no soundness tests) or an integer >= 5",
+    ),
+    "precision": (
+        lambda v: v in ("double", "single"),
+        '"double" or "single" (float32 certification)',
+    ),
+    "fit": (lambda v: v in ("mle", "bayes"), '"mle" (maximum likelihood) or "bayes" (NUTS)'),
+    "content": (_level, "a number in (0, 1), e.g. 0.97"),
+    "confidence": (_level, "a number in (0, 1), e.g. 0.97"),
+}
+
+
+def check_settings(problem: DesignProblem | None = None, /, **settings: Any) -> None:
+    """Check run settings by name before any work: each value against what it allows, and,
+    given the problem, the metric and the method against the problem.
+
+    The names are `RunConfig`'s fields; pass any of them. `RunConfig` checks all of its own, and
+    the command line checks the settings of its other commands (`certify`, `optimize`, ...)
+    with this function, so each setting is checked by one rule everywhere.
+
+    Args:
+        problem: the loaded problem, to check `metric` (a metric of the problem) and `method`
+            (one that honours the problem's constraints) against; None checks values only.
+        **settings: the settings to check, by `RunConfig` field name.
+
+    Raises:
+        SettingError: the first setting that is not allowed.
+        ValueError: a name that is not a setting.
+
+    Example:
+        >>> check_settings(blocks=100, holdout=0, content=0.97)
+        >>> try:
+        ...     check_settings(blocks=5)
+        ... except SettingError as error:
+        ...     print(error)
+        blocks must be an integer >= 10 (a GEV fit needs at least 10 block maxima), got 5
+    """
+    unknown = sorted(set(settings) - set(_SETTINGS))
+    if unknown:
+        raise ValueError(f"unknown setting(s) {unknown}; known: {sorted(_SETTINGS)}")
+    for name, value in settings.items():
+        allows, allowed = _SETTINGS[name]
+        if not allows(value):
+            raise SettingError(name, value, allowed)
+    samples, weight = settings.get("samples"), settings.get("variance_weight", 0)
+    if samples is not None and samples < 2 and weight > 0:
+        raise SettingError(
+            "samples",
+            samples,
+            "an integer >= 2 with a variance weight above 0",
+            "an unbiased variance needs two samples",
+        )
+    if problem is None:
+        return
+    metric = settings.get("metric")
+    if metric is not None and metric not in problem.metric_functions:
+        raise SettingError(
+            "metric", metric, f"a metric of {problem.name}: {sorted(problem.metric_functions)}"
+        )
+    method = settings.get("method")
+    if method is not None and problem.constraints is not None and method not in CONSTRAINED_METHODS:
+        raise SettingError(
+            "method",
+            method,
+            f"one of {list(CONSTRAINED_METHODS)}",
+            f"{problem.name} has constraints, which only these honour",
+        )
+
+
+def check_output(path: str | Path, kind: str = "folder", setting: str = "out") -> Path:
+    """Check before any work that `path` can be written, without writing anything.
+
+    Args:
+        path: a folder (`kind="folder"`: it may not exist yet) or a file (`kind="file"`: it is
+            replaced atomically, so its folder must be writable).
+        kind: "folder" or "file".
+        setting: the setting's name in the `SettingError`.
+
+    Returns:
+        `path` as a `Path`.
+
+    Raises:
+        SettingError: the path is a file where a folder is wanted (or the reverse), lies under a
+            file, or its nearest existing folder is not writable.
+
+    Example:
+        >>> check_output(tmp_path / "runs" / "new").name
+        'new'
+    """
+    if kind not in ("folder", "file"):
+        raise ValueError(f'kind must be "folder" or "file", got {kind!r}')
+    path = Path(path)
+    allowed = f"a {kind} assay can create or write"
+    if kind == "folder" and path.exists() and not path.is_dir():
+        raise SettingError(setting, str(path), allowed, "it is a file")
+    if kind == "file" and path.is_dir():
+        raise SettingError(setting, str(path), allowed, "it is a folder")
+    nearest = path.absolute() if kind == "folder" else path.absolute().parent
+    while not nearest.exists():
+        nearest = nearest.parent
+    if not nearest.is_dir():
+        raise SettingError(setting, str(path), allowed, f"{nearest} is a file")
+    if not os.access(nearest, os.W_OK | os.X_OK):
+        raise SettingError(setting, str(path), allowed, f"{nearest} is not writable")
+    if kind == "file" and path.exists() and not os.access(path, os.W_OK):
+        raise SettingError(setting, str(path), allowed, "it is not writable")
+    return path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,11 +278,36 @@ class RunConfig:
     confidence: float = 0.97
 
     def __post_init__(self) -> None:
-        if self.precision not in ("double", "single"):
-            raise ValueError(
-                f'precision must be "double" or "single" (float32 certification), '
-                f"got {self.precision!r}"
-            )
+        check_settings(
+            **{field.name: getattr(self, field.name) for field in dataclasses.fields(self)}
+        )
+
+    def validate(self, out: str | Path | None = None) -> DesignProblem:
+        """Check what the run needs beyond the settings' values, before any work; the problem.
+
+        The values were checked when the configuration was made. This loads the problem (an
+        unknown case or option fails here), checks the certified metric and the method against
+        it and, given `out`, that the run directory can be written. `run` and `ablate` call it
+        before they write anything, so a refused run leaves no files behind.
+
+        Raises:
+            SettingError: the metric, the method or `out` is not allowed.
+            ValueError: the case or its options are not.
+
+        Example:
+            >>> RunConfig(case="toy").validate(tmp_path / "run").name
+            'toy'
+            >>> try:
+            ...     RunConfig(case="toy", metric="speed").validate()
+            ... except ValueError as error:
+            ...     print(error)
+            metric must be a metric of toy: ['cost', 'peak'], got 'speed'
+        """
+        problem = self.problem()
+        check_settings(problem, metric=self.certified_metric(), method=self.method)
+        if out is not None:
+            check_output(out)
+        return problem
 
     def to_toml(self) -> str:
         """The configuration as TOML text that `RunConfig.from_toml` reads back."""
@@ -108,7 +338,10 @@ class RunConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"{path}: unknown setting(s) {unknown}; known: {sorted(known)}")
-        return cls(**data)
+        try:
+            return cls(**data)
+        except SettingError as error:
+            raise ValueError(f"{path}: {error}") from None
 
     def problem(self) -> DesignProblem:
         """The design problem this configuration names."""
@@ -155,21 +388,23 @@ def run(
     `executor` (an `assay.executors` executor, None: this process) is where the
     certification's blocks are simulated; the numbers do not depend on it.
 
+    Everything is checked first (`RunConfig.validate`): a refused run writes nothing. Each
+    stage draws from its own key of the seed (`assay._keys`).
+
     Returns:
         The summary: `initial` and `optimized` (mean, variance, bound), `improvement` (initial
         bound / optimized bound) and `timings` (compile, optimize, certify, in seconds).
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out / "config.toml", config.to_toml().encode())
-    problem = config.problem()
-    key = jax.random.key(config.seed)
+    problem = config.validate(out)
+    text = config.to_toml()
     metric = config.certified_metric()
-    problem.metric(metric)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "config.toml", text.encode())
 
     result = optimize(
         problem,
-        key=optimization_key(config.seed),
+        key=_keys.optimization_key(config.seed),
         samples=config.samples,
         variance_weight=config.variance_weight,
         method=config.method,
@@ -192,7 +427,7 @@ def run(
         method=config.fit,
         content=config.content,
         confidence=config.confidence,
-        fit_key=jax.random.fold_in(key, FIT),
+        fit_key=_keys.fit_key(config.seed),
         executor=executor,
         problem_spec=(config.case, config.options),
     )
@@ -202,7 +437,7 @@ def run(
         certificates[label] = certify(
             problem,
             design,
-            key=jax.random.fold_in(key, CERTIFY),
+            key=_keys.certification_key(config.seed),
             store=out / f"maxima-{label}.npz",
             progress=_stage_progress(progress, f"certify {label}"),
             **common,
@@ -214,7 +449,7 @@ def run(
         certificates["sensitivity"] = sensitivity(
             problem,
             result.design,
-            key=jax.random.fold_in(key, SENSITIVITY),
+            key=_keys.sensitivity_key(config.seed),
             vary=study["vary"],
             nominal=study.get("nominal"),
             store=out / "maxima-sensitivity.npz",
@@ -316,7 +551,7 @@ def write_figures(
         )
     hook = getattr(case_module(config.case), "figures", None)
     if hook is not None:
-        key = jax.random.fold_in(jax.random.key(config.seed), FIGURES)
+        key = _keys.figures_key(config.seed)
         figures.update(hook(problem, designs, key, **_options_taken(hook, config.options)))
     for name, figure in figures.items():
         path = folder / name
@@ -351,8 +586,8 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
     from assay.sweep import optimization_task
 
     out = Path(out)
+    config.validate(out)  # a bad setting, case or option fails here, before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    config.problem()  # a bad case or option fails here, before any task runs
     variants = [
         (f"AD, λ = {config.variance_weight:g}", "ad", config.variance_weight),
         (f"FD, λ = {config.variance_weight:g}", "fd", config.variance_weight),
