@@ -22,7 +22,7 @@ import assay.executors
 from assay.cases import load_problem
 from assay.certify.certificate import certify, sensitivity
 from assay.certify.coverage import coverage_study
-from assay.certify.sampling import block_maxima
+from assay.certify.sampling import block_maxima, slope_maxima
 from assay.executors import LocalExecutor, RayExecutor, _worker_xla_flags
 
 ray_executor = _ray.ray_executor  # the session's Ray instance (a fixture)
@@ -107,8 +107,24 @@ def test_single_precision_travels_to_the_workers(ray_executor):
     )
     assert remote.precision == "single"
     assert np.array_equal(local.maxima, remote.maxima)
+    assert local.top.tobytes() == remote.top.tobytes()
     double = block_maxima(agv, agv.design, **run)
     assert not np.array_equal(double.maxima, remote.maxima)
+
+
+def test_top_values_on_ray_equal_local_to_the_bit(ray_executor, toy):
+    key = jax.random.key(5)
+    run = dict(key=key, blocks=6, block_size=20)
+    local = block_maxima(toy, toy.design, **run)
+    remote = block_maxima(toy, toy.design, executor=ray_executor, problem_spec="toy", **run)
+    assert local.top.shape == (6, 16)
+    assert local.top.tobytes() == remote.top.tobytes()
+    slopes = dict(vary=["noise"], nominal={"initial_state": 1.0}, **run)
+    local_slopes = slope_maxima(toy, toy.design, **slopes)
+    remote_slopes = slope_maxima(
+        toy, toy.design, executor=ray_executor, problem_spec="toy", **slopes
+    )
+    assert local_slopes.top.tobytes() == remote_slopes.top.tobytes()
 
 
 def test_a_spec_that_loads_another_problem_is_refused(ray_executor, toy):
@@ -185,12 +201,14 @@ def test_a_stopped_run_resumes_from_its_store(ray_executor, toy, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         block_maxima(toy, toy.design, progress=stop, **run)
     with np.load(store) as saved:
-        stored = saved["maxima"]
+        stored, stored_top = saved["maxima"], saved["top"]
     assert 0 < len(stored) < 30
     assert np.array_equal(stored, local.maxima[: len(stored)])
+    assert stored_top.tobytes() == local.top[: len(stored)].tobytes()
     resumed = block_maxima(toy, toy.design, **run)
     assert resumed.resumed_blocks == len(stored)
     assert np.array_equal(resumed.maxima, local.maxima)
+    assert resumed.top.tobytes() == local.top.tobytes()
 
 
 def test_coverage_on_ray_equals_local(ray_executor):

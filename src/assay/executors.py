@@ -39,6 +39,7 @@ from assay._types import Design
 from assay.certify.sampling import (
     BlockJob,
     Layout,
+    OnBlocks,
     ProblemSpec,
     _check_problem_spec,
     _chunk_function,
@@ -94,9 +95,10 @@ class Executor(Protocol):
         design: Design,
         key: jax.Array,
         tasks: Sequence[np.ndarray],
-        on_result: Callable[[int, Any, Any], Any],
+        on_result: OnBlocks,
     ) -> None:
-        """Compute `(maxima, failures)` of each task (equal-length index arrays)."""
+        """Compute `(maxima, failures, top)` of each task (equal-length index arrays) and pass
+        them to `on_result(task, maxima, failures, top)` as each task finishes."""
         ...
 
     def map(
@@ -182,7 +184,7 @@ class LocalExecutor:
         design: Design,
         key: jax.Array,
         tasks: Sequence[np.ndarray],
-        on_result: Callable[[int, Any, Any], Any],
+        on_result: OnBlocks,
     ) -> None:
         """Run the block tasks here; `problem_spec` is not needed (the problem is at hand).
 
@@ -229,7 +231,7 @@ class _Worker:
         key_data: np.ndarray,
         key_impl: str,
         indices: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         spec, options = problem_spec
         name = repr((spec, sorted(options.items()), job, layout, len(indices)))
         if name not in self._chunks:
@@ -242,11 +244,11 @@ class _Worker:
                     f"{found!r} on the worker, expected {fingerprint!r}"
                 )
             self._chunks[name] = _chunk_function(
-                job.values(problem, layout), len(indices), 1, layout.group
+                job.values(problem, layout), len(indices), 1, layout.group, job.top_values
             )
         key = jax.random.wrap_key_data(jnp.asarray(key_data, dtype=jnp.uint32), impl=key_impl)
-        maxima, failures = self._chunks[name](design, key, indices)
-        return np.asarray(maxima), np.asarray(failures)
+        maxima, failures, top = self._chunks[name](design, key, indices)
+        return np.asarray(maxima), np.asarray(failures), np.asarray(top)
 
     def call(self, function: TaskFunction, item: Any) -> Any:
         return function(self._context, item)
@@ -538,7 +540,7 @@ class RayExecutor:
         design: Design,
         key: jax.Array,
         tasks: Sequence[np.ndarray],
-        on_result: Callable[[int, Any, Any], Any],
+        on_result: OnBlocks,
     ) -> None:
         """Run block tasks on the workers, which load the problem from `problem_spec`."""
         problem_spec = _check_problem_spec(problem_spec)

@@ -1,6 +1,7 @@
 """Block maxima and slope maxima: determinism, chunking, sharding, resume, failures, arguments."""
 
 import hashlib
+import importlib
 import os
 import subprocess
 import sys
@@ -12,7 +13,13 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from assay.certify.sampling import BlockMaxima, block_maxima, design_hash, slope_maxima
+from assay.certify.sampling import (
+    TOP_VALUES,
+    BlockMaxima,
+    block_maxima,
+    design_hash,
+    slope_maxima,
+)
 from assay.problem import DesignProblem
 
 DESIGN = jnp.array([1.0])
@@ -412,3 +419,229 @@ def test_single_precision_slopes_divide_by_the_float32_draws(problem, key):
 def test_an_unknown_precision_is_an_error(problem, key):
     with pytest.raises(ValueError, match='precision must be "double" or "single"'):
         block_maxima(problem, DESIGN, key=key, blocks=2, block_size=4, precision="half")
+
+
+# --- the k largest samples of each block --------------------------------------------------------
+
+
+def wavy_samples(problem, key, block, size):
+    """Block `block`'s "wavy" metrics, recomputed in NumPy from its draws."""
+    phis = problem.sample_exogenous(jax.random.fold_in(key, block), size)
+    trace = np.asarray(phis["a"]) + np.asarray(phis["b"])
+    return np.sin(3.0 * trace) * np.exp(trace)
+
+
+def descending(values, k):
+    return np.sort(values)[::-1][:k]
+
+
+# NumPy's and XLA's float64 sin and exp agree to a few ulps: below 1e-14 absolute for metric
+# values of at most e^5 (a + b stays within 5 here), so 1e-13 both ways is a safe margin.
+WAVY = dict(rtol=1e-13, atol=1e-13)
+
+
+def test_top_values_are_each_blocks_largest_samples_sorted(problem, key):
+    result = block_maxima(problem, DESIGN, key=key, metric="wavy", blocks=5, block_size=64, start=3)
+    assert TOP_VALUES == 16
+    assert result.top.shape == (5, 16) and result.top.dtype == np.float64
+    for position, b in enumerate(result.block_indices):
+        expected = descending(wavy_samples(problem, key, int(b), 64), 16)
+        np.testing.assert_allclose(result.top[position], expected, **WAVY)
+    assert result.top[:, 0].tobytes() == result.maxima.tobytes()
+    assert np.all(np.diff(result.top, axis=1) <= 0)
+    # a block smaller than TOP_VALUES keeps all its samples
+    small = block_maxima(problem, DESIGN, key=key, metric="wavy", blocks=3, block_size=5)
+    assert small.top.shape == (3, 5)
+    for b in range(3):
+        np.testing.assert_allclose(
+            small.top[b], descending(wavy_samples(problem, key, b, 5), 5), **WAVY
+        )
+
+
+def test_failed_samples_are_inf_among_the_top_values(key):
+    problem = failing_problem()
+    result = block_maxima(problem, DESIGN, key=key, blocks=20, block_size=50, nonfinite="inf")
+    assert result.total_failures > 0
+    for b in range(20):
+        a = np.asarray(problem.sample_exogenous(jax.random.fold_in(key, b), 50)["a"])
+        # theta = 1, so the metric is a itself, to the bit
+        np.testing.assert_array_equal(result.top[b], descending(np.where(a > 2.2, np.inf, a), 16))
+        assert np.isposinf(result.top[b, : result.failures[b]]).all()
+        assert np.isfinite(result.top[b, result.failures[b] :]).all()
+    assert result.top[:, 0].tobytes() == result.maxima.tobytes()
+
+
+def test_top_values_do_not_depend_on_chunking_to_the_bit(problem, key):
+    # Blocks of 37 run one at a time; blocks of 512 in groups of four.
+    for block_size, chunks in ((37, (1, 3, None)), (512, (1, 3, None))):
+        runs = [
+            block_maxima(
+                problem,
+                DESIGN,
+                key=key,
+                metric="wavy",
+                blocks=5,
+                block_size=block_size,
+                chunk_blocks=c,
+            )
+            for c in chunks
+        ]
+        for run in runs[1:]:
+            assert run.top.tobytes() == runs[0].top.tobytes()
+    alone = block_maxima(problem, DESIGN, key=key, metric="wavy", blocks=1, block_size=512, start=3)
+    assert alone.top.tobytes() == runs[0].top[3:4].tobytes()
+
+
+def test_store_keeps_the_top_values_and_resumes_them(problem, key, tmp_path):
+    uninterrupted = block_maxima(problem, DESIGN, key=key, blocks=10, block_size=40)
+
+    class StopError(Exception):
+        pass
+
+    def stop(done, total):
+        if done > 0:
+            raise StopError
+
+    store = tmp_path / "maxima.npz"
+    with pytest.raises(StopError):
+        block_maxima(
+            problem,
+            DESIGN,
+            key=key,
+            blocks=10,
+            block_size=40,
+            chunk_blocks=4,
+            store=store,
+            progress=stop,
+        )
+    with np.load(store) as saved:
+        assert saved["top"].shape == (4, 16)
+        assert saved["top"].tobytes() == uninterrupted.top[:4].tobytes()
+    resumed = block_maxima(
+        problem, DESIGN, key=key, blocks=10, block_size=40, chunk_blocks=3, store=store
+    )
+    assert resumed.resumed_blocks == 4
+    assert resumed.top.tobytes() == uninterrupted.top.tobytes()
+    again = block_maxima(problem, DESIGN, key=key, blocks=6, block_size=40, start=2, store=store)
+    assert again.resumed_blocks == 6
+    assert again.top.tobytes() == uninterrupted.top[2:8].tobytes()
+
+
+def test_a_store_without_top_values_is_refused(problem, key, tmp_path, monkeypatch):
+    run = dict(key=key, blocks=3, block_size=40)
+    old = tmp_path / "old.npz"
+    block_maxima(problem, DESIGN, store=old, **run)
+    with np.load(old) as data:
+        arrays = {name: data[name] for name in data.files if name != "top"}
+    np.savez(old, **arrays)  # as an assay without top values wrote it
+    with pytest.raises(ValueError, match=r"no top values.*delete it .*or pass another store="):
+        block_maxima(problem, DESIGN, store=old, **run)
+    # a store that keeps another number of top values is refused the same way
+    other = tmp_path / "other.npz"
+    # (`assay.certify` is also the name of a function in `assay`: import the module by name)
+    sampling = importlib.import_module("assay.certify.sampling")
+    monkeypatch.setattr(sampling, "TOP_VALUES", 8)
+    assert block_maxima(problem, DESIGN, store=other, **run).top.shape == (3, 8)
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match=r"shape \(3, 8\).*keeps the 16 largest"):
+        block_maxima(problem, DESIGN, store=other, **run)
+
+
+def test_exceedances_count_the_samples_above_a_threshold(problem, key):
+    blocks, size = 6, 200
+    result = block_maxima(problem, DESIGN, key=key, metric="wavy", blocks=blocks, block_size=size)
+    samples = np.stack([wavy_samples(problem, key, b, size) for b in range(blocks)])
+    ordered = np.sort(samples.ravel())
+    seen = set()
+    for quantile in (0.3, 0.9, 0.95, 0.97, 0.99, 0.999):
+        # midway between two samples, far from either next to the ulps NumPy and XLA differ by
+        j = int(quantile * ordered.size)
+        threshold = 0.5 * (ordered[j - 1] + ordered[j])
+        above = (samples > threshold).sum(axis=1)
+        count, exact = result.exceedances(threshold)
+        # each block contributes its count, or the 16 kept when it has at least 16 above
+        assert count == int(np.minimum(above, 16).sum())
+        assert exact == bool(np.all(above < 16))
+        if exact:
+            assert count == int(above.sum())
+        else:
+            assert count < int(above.sum())
+        seen.add(exact)
+    assert seen == {True, False}  # both cases were met
+    assert result.exceedances(np.inf) == (0, True)
+    # a block of at most TOP_VALUES samples is counted exactly, whatever the threshold
+    small = block_maxima(problem, DESIGN, key=key, blocks=4, block_size=16)
+    assert small.exceedances(-1e300) == (64, True)
+
+
+def test_exceedances_count_failures_as_above_every_threshold(key):
+    problem = failing_problem()
+    result = block_maxima(problem, DESIGN, key=key, blocks=20, block_size=50, nonfinite="inf")
+    assert result.exceedances(1e300) == (result.total_failures, True)
+
+
+def test_exceedances_refuse_a_threshold_that_is_not_a_number(problem, key):
+    result = block_maxima(problem, DESIGN, key=key, blocks=2, block_size=4)
+    for bad in (np.nan, "2.0", None, True, [1.0, 2.0]):
+        with pytest.raises(ValueError, match="threshold must be a real number"):
+            result.exceedances(bad)
+    assert result.exceedances(np.float32(10.0)) == (0, True)
+
+
+def test_top_slopes_are_each_blocks_largest_slopes(key):
+    problem = simple_problem()
+    result = slope_maxima(problem, DESIGN, key=key, blocks=3, block_size=30, start=2)
+    assert result.top.shape == (3, 16)
+    for position, b in enumerate(result.block_indices):
+        phis = problem.sample_exogenous(jax.random.fold_in(key, int(b)), 60)
+        a, u = np.asarray(phis["a"]), np.asarray(phis["b"])
+        values = a + u  # theta = 1: the same float64 sums the simulator makes
+        slopes = np.abs(values[:30] - values[30:]) / np.hypot(a[:30] - a[30:], u[:30] - u[30:])
+        # numerators are the same bits; the norms differ by an ulp or two at most
+        np.testing.assert_allclose(result.top[position], descending(slopes, 16), rtol=1e-12)
+    assert result.top[:, 0].tobytes() == result.maxima.tobytes()
+    chunked = slope_maxima(
+        problem, DESIGN, key=key, blocks=3, block_size=30, start=2, chunk_blocks=2
+    )
+    assert chunked.top.tobytes() == result.top.tobytes()
+
+
+_TWO_DEVICES_TOP = textwrap.dedent(
+    """
+    import jax, jax.numpy as jnp, numpyro.distributions as dist
+    jax.config.update("jax_enable_x64", True)
+    from assay.certify.sampling import block_maxima, slope_maxima
+    from assay.problem import DesignProblem
+    problem = DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
+        cost=lambda trace: trace,
+        metrics={"wavy": lambda trace: jnp.sin(3.0 * trace) * jnp.exp(trace)},
+    )
+    worst = block_maxima(problem, jnp.array([1.0]), key=jax.random.key(0), metric="wavy",
+                         blocks=11, block_size=37, chunk_blocks=3)
+    slopes = slope_maxima(problem, jnp.array([1.0]), key=jax.random.key(0), blocks=5,
+                          block_size=37)
+    print(worst.devices, worst.top.tobytes().hex(), slopes.top.tobytes().hex())
+    """
+)
+
+
+def test_two_host_devices_give_identical_top_values(problem, key):
+    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    environment.pop("JAX_PLATFORMS", None)
+    completed = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICES_TOP],
+        env=environment,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    devices, worst_hex, slopes_hex = completed.stdout.split()
+    assert devices == "2"
+    worst = block_maxima(problem, DESIGN, key=key, metric="wavy", blocks=11, block_size=37)
+    slopes = slope_maxima(problem, DESIGN, key=key, blocks=5, block_size=37)
+    assert worst_hex == worst.top.tobytes().hex()
+    assert slopes_hex == slopes.top.tobytes().hex()

@@ -4,9 +4,14 @@ Block `b` (an absolute index) draws its samples from `jax.random.fold_in(key, b)
 do not depend on how blocks are grouped into chunks, on the number of devices, or on whether a run
 was interrupted and resumed from a store.
 
+Besides its maximum, each block keeps its `TOP_VALUES` largest samples (all of them for a smaller
+block), for peaks-over-threshold fits and exact counts of runs above a threshold
+(`BlockMaxima.exceedances`).
+
 A simulation whose metric is NaN or ±inf is a *failed simulation*. Failures are counted per block
-and never dropped: a block containing one has maximum `+inf`. With `nonfinite="error"` (the
-default) sampling finishes and then raises a `ValueError` that says how many failed and where.
+and never dropped: a block containing one has maximum `+inf` (and `+inf` among its top values).
+With `nonfinite="error"` (the default) sampling finishes and then raises a `ValueError` that says
+how many failed and where.
 """
 
 from __future__ import annotations
@@ -36,7 +41,15 @@ from assay.problem import DesignProblem
 if TYPE_CHECKING:
     from assay.executors import Executor
 
-__all__ = ["BlockJob", "BlockMaxima", "ProblemSpec", "block_maxima", "design_hash", "slope_maxima"]
+__all__ = [
+    "TOP_VALUES",
+    "BlockJob",
+    "BlockMaxima",
+    "ProblemSpec",
+    "block_maxima",
+    "design_hash",
+    "slope_maxima",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -62,6 +75,8 @@ _MAX_GROUP = 4
 _MIN_GROUPED_BLOCK = 256
 """Blocks of fewer simulations run one at a time (group 1), so that small jobs keep the chunk
 sizes they ask for (chunks are whole groups)."""
+TOP_VALUES = 16
+"""Largest samples kept per block (`BlockMaxima.top`): `min(TOP_VALUES, block_size)` of them."""
 _STORE_FILE = "block_maxima.npz"
 _MAX_BLOCK_INDEX = 2**31 - 1
 
@@ -74,6 +89,8 @@ class BlockMaxima:
         kind: `"worst-case"` (maxima of the metric) or `"sensitivity"` (maxima of slopes).
         metric: the metric's name.
         maxima: one maximum per block, in block order; `inf` for a block with a failure.
+        top: each block's `k = min(TOP_VALUES, block_size)` largest samples in descending
+            order, a failed sample counting as `inf` (so `top[:, 0] == maxima`).
         failures: the number of failed samples (non-finite metric or slope) in each block.
         start: the absolute index of the first block.
         block_size: samples per block.
@@ -92,6 +109,7 @@ class BlockMaxima:
     kind: Literal["worst-case", "sensitivity"]
     metric: str
     maxima: Float[np.ndarray, " blocks"]
+    top: Float[np.ndarray, "blocks k"]
     failures: Int[np.ndarray, " blocks"]
     start: int
     block_size: int
@@ -125,6 +143,39 @@ class BlockMaxima:
     def failed_blocks(self) -> list[int]:
         """Absolute indices of the blocks with at least one failed sample."""
         return [int(b) for b in self.block_indices[self.failures > 0]]
+
+    def exceedances(self, threshold: float) -> tuple[int, bool]:
+        """The samples of all blocks strictly above `threshold`, and whether that count is exact.
+
+        Counted from the kept top values, a failed sample counting as `inf` (above any finite
+        threshold). The count is exact unless some block has all its `k` kept values above the
+        threshold while it holds more samples than that (`block_size > k`): the count is then
+        a lower bound.
+
+        Args:
+            threshold: a number, not NaN.
+
+        Returns:
+            `(count, exact)`.
+
+        Example:
+            >>> result = block_maxima(
+            ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), blocks=8, block_size=100
+            ... )
+            >>> count, exact = result.exceedances(2.0)
+            >>> exact, count == int((result.top > 2.0).sum())
+            (True, True)
+            >>> result.exceedances(-10.0)  # every kept value: at least 8 x 16
+            (128, False)
+        """
+        value = np.asarray(threshold)
+        if value.ndim or value.dtype.kind not in "iuf" or np.isnan(value):
+            raise ValueError(f"threshold must be a real number (not NaN), got {threshold!r}")
+        above = self.top > float(value)
+        count = int(above.sum())
+        k = self.top.shape[1]
+        exact = self.block_size <= k or not bool(above[:, -1].any())
+        return count, exact
 
 
 def design_hash(problem: DesignProblem, design: Design) -> str:
@@ -229,6 +280,11 @@ class BlockJob:
         """Simulations per sample: 1, or 2 for a slope's pair."""
         return 2 if self.kind == "sensitivity" else 1
 
+    @property
+    def top_values(self) -> int:
+        """Largest samples kept per block: `min(TOP_VALUES, block_size)`."""
+        return min(TOP_VALUES, self.block_size)
+
     def prepare(self, problem: DesignProblem) -> DesignProblem:
         """The problem the blocks simulate: `problem` with `frozen` frozen."""
         return problem.freeze(**self.frozen) if self.frozen else problem
@@ -326,32 +382,44 @@ def _round_blocks(count: int, multiple: int) -> int:
     return -(-count // multiple) * multiple
 
 
+ChunkFunction = Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array, jax.Array]]
+"""`chunk(design, key, indices) -> (maxima, failures, top)` of the blocks `indices`."""
+
+
 def _chunk_function(
-    values: BlockValues, chunk_blocks: int, devices: int, group: int
-) -> Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array]]:
-    """One jitted call computing (maxima, failures) of `chunk_blocks` blocks given their indices
-    (`chunk_blocks / devices` a multiple of `group`)."""
+    values: BlockValues, chunk_blocks: int, devices: int, group: int, top: int
+) -> ChunkFunction:
+    """One jitted call computing (maxima, failures, top values) of `chunk_blocks` blocks given
+    their indices (`chunk_blocks / devices` a multiple of `group`; `top` values per block)."""
     if chunk_blocks % (devices * group):
         raise ValueError(
             f"a chunk of {chunk_blocks} blocks does not split into groups of {group} blocks on "
             f"{devices} device(s)"
         )
 
-    def one_group(design: Design, key: jax.Array, indices: jax.Array) -> tuple[Any, Any]:
+    def one_group(design: Design, key: jax.Array, indices: jax.Array) -> tuple[Any, Any, Any]:
         block_keys = jax.vmap(lambda index: jax.random.fold_in(key, index))(indices)
         samples = values(design, block_keys)
         failed = ~jnp.isfinite(samples)
-        maxima = jnp.max(jnp.where(failed, jnp.inf, samples), axis=1)
-        return maxima, jnp.sum(failed, axis=1, dtype=jnp.int32)
+        counted = jnp.where(failed, jnp.inf, samples)
+        maxima = jnp.max(counted, axis=1)
+        largest, _ = jax.lax.top_k(counted, top)
+        return maxima, jnp.sum(failed, axis=1, dtype=jnp.int32), largest
 
-    def chunk(design: Design, key: jax.Array, indices: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def chunk(
+        design: Design, key: jax.Array, indices: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
         # A loop over groups of a fixed number of blocks: each block is then computed by the
         # same compiled body whatever the chunk's length, so its bits do not depend on how
         # blocks are grouped into chunks, devices or a remote executor's tasks (a vmap over
         # all of a chunk's blocks made the bits depend on the chunk's length).
         groups = jnp.reshape(indices, (-1, group))
-        maxima, failures = jax.lax.map(lambda g: one_group(design, key, g), groups)
-        return jnp.reshape(maxima, (-1,)), jnp.reshape(failures, (-1,))
+        maxima, failures, largest = jax.lax.map(lambda g: one_group(design, key, g), groups)
+        return (
+            jnp.reshape(maxima, (-1,)),
+            jnp.reshape(failures, (-1,)),
+            jnp.reshape(largest, (-1, top)),
+        )
 
     if devices == 1:
         jitted = jax.jit(chunk)
@@ -364,7 +432,7 @@ def _chunk_function(
         chunk,
         mesh=mesh,
         in_specs=(PartitionSpec(), PartitionSpec(), PartitionSpec("blocks")),
-        out_specs=(PartitionSpec("blocks"), PartitionSpec("blocks")),
+        out_specs=(PartitionSpec("blocks"), PartitionSpec("blocks"), PartitionSpec("blocks")),
         check_vma=False,
     )
     jitted = jax.jit(per_device)
@@ -378,32 +446,36 @@ _LOCAL_CHUNKS: weakref.WeakKeyDictionary[DesignProblem, dict[str, Any]] = (
 
 def local_chunk_function(
     problem: DesignProblem, job: BlockJob, layout: Layout, chunk_blocks: int, devices: int
-) -> Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array]]:
+) -> ChunkFunction:
     """The chunk function for this process, compiled once per problem (while it lives) and job.
 
     Certifying a second design of the same problem, as `assay run` does for the initial and
     the optimized design, then compiles nothing (3-4 s saved per certificate on the AGV case).
     """
     compiled = _LOCAL_CHUNKS.setdefault(problem, {})
-    name = repr((job, layout, chunk_blocks, devices))
+    name = repr((job, layout, chunk_blocks, devices, job.top_values))
     if name not in compiled:
         compiled[name] = _chunk_function(
-            job.values(problem, layout), chunk_blocks, devices, layout.group
+            job.values(problem, layout), chunk_blocks, devices, layout.group, job.top_values
         )
     return compiled[name]
 
 
+OnBlocks = Callable[[int, Any, Any, Any], Any]
+"""`on_result(task, maxima, failures, top)`, called as each block task finishes."""
+
+
 def _run_tasks(
-    run_chunk: Callable[[Design, jax.Array, np.ndarray], tuple[jax.Array, jax.Array]],
+    run_chunk: ChunkFunction,
     design: Design,
     key: jax.Array,
     tasks: Sequence[np.ndarray],
-    on_result: Callable[[int, Any, Any], Any],
+    on_result: OnBlocks,
 ) -> None:
     """Run tasks (equal-length arrays of block indices) in this process, one jitted call each."""
     for task, indices in enumerate(tasks):
-        chunk_maxima, chunk_failures = run_chunk(design, key, indices)
-        on_result(task, np.asarray(chunk_maxima), np.asarray(chunk_failures))
+        chunk_maxima, chunk_failures, chunk_top = run_chunk(design, key, indices)
+        on_result(task, np.asarray(chunk_maxima), np.asarray(chunk_failures), np.asarray(chunk_top))
 
 
 # --- problem specs ------------------------------------------------------------------------------
@@ -449,8 +521,9 @@ def _store_file(store: str | os.PathLike[str]) -> Path:
 
 
 def _read_store(
-    path: Path, identity: Mapping[str, Any]
-) -> tuple[int, np.ndarray, np.ndarray] | None:
+    path: Path, identity: Mapping[str, Any], top_values: int
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray] | None:
+    """`(start, maxima, failures, top)` of a store of this run, `None` if there is none."""
     if not path.exists():
         return None
     try:
@@ -459,6 +532,7 @@ def _read_store(
             start = int(data["start"])
             maxima = np.asarray(data["maxima"], dtype=np.float64)
             failures = np.asarray(data["failures"], dtype=np.int64)
+            top = np.asarray(data["top"], dtype=np.float64) if "top" in data.files else None
     except (OSError, KeyError, ValueError) as error:
         raise ValueError(
             f"store {str(path)!r} is not a block-maxima store written by assay ({error}); "
@@ -473,11 +547,24 @@ def _read_store(
             f"store {str(path)!r} belongs to a different run ({details}); "
             "give a new store path for this design, key, metric and block size"
         )
-    return start, maxima, failures
+    if top is None or top.shape != (maxima.shape[0], top_values):
+        found = "no top values" if top is None else f"top values of shape {top.shape}"
+        raise ValueError(
+            f"store {str(path)!r} was written by another version of assay: it holds {found}, "
+            f"and this version keeps the {top_values} largest samples of each of its "
+            f"{maxima.shape[0]} blocks; delete it (its blocks are then simulated again) or "
+            "pass another store="
+        )
+    return start, maxima, failures, top
 
 
 def _write_store(
-    path: Path, identity: Mapping[str, Any], start: int, maxima: np.ndarray, failures: np.ndarray
+    path: Path,
+    identity: Mapping[str, Any],
+    start: int,
+    maxima: np.ndarray,
+    failures: np.ndarray,
+    top: np.ndarray,
 ) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
@@ -489,6 +576,7 @@ def _write_store(
                 start=np.asarray(start),
                 maxima=maxima,
                 failures=failures,
+                top=top,
             )
         os.replace(temporary, path)
     except BaseException:
@@ -545,8 +633,10 @@ def _run(
     per_block = block_size * draws_per_sample
     end = start + blocks
 
+    top_values = job.top_values
     maxima = np.full(blocks, np.nan)
     failures = np.zeros(blocks, dtype=np.int64)
+    top = np.full((blocks, top_values), np.nan)
     done = 0
     identity = {
         "kind": kind,
@@ -561,11 +651,11 @@ def _run(
         # Only when not the default, so that stores written before the option still resume.
         identity["precision"] = job.precision
     store_path = _store_file(store) if store is not None else None
-    store_start, store_maxima, store_failures = start, maxima[:0], failures[:0]
+    store_start, store_maxima, store_failures, store_top = start, maxima[:0], failures[:0], top[:0]
     if store_path is not None:
-        stored = _read_store(store_path, identity)
+        stored = _read_store(store_path, identity, top_values)
         if stored is not None:
-            store_start, store_maxima, store_failures = stored
+            store_start, store_maxima, store_failures, store_top = stored
             store_end = store_start + store_maxima.shape[0]
             if not store_start <= start <= store_end:
                 raise ValueError(
@@ -577,6 +667,7 @@ def _run(
             offset = start - store_start
             maxima[:done] = store_maxima[offset : offset + done]
             failures[:done] = store_failures[offset : offset + done]
+            top[:done] = store_top[offset : offset + done]
             logger.info("resumed %d of %d blocks from %s", done, blocks, store_path)
     resumed = done
 
@@ -602,12 +693,13 @@ def _run(
         finished[:done] = True
         state = {"prefix": done, "finished": done}
 
-        def on_result(task: int, chunk_maxima: Any, chunk_failures: Any) -> None:
+        def on_result(task: int, chunk_maxima: Any, chunk_failures: Any, chunk_top: Any) -> None:
             nonlocal first_chunk
             offset = offsets[task]
             count = min(planned, blocks - offset)
             maxima[offset : offset + count] = np.asarray(chunk_maxima, dtype=np.float64)[:count]
             failures[offset : offset + count] = np.asarray(chunk_failures)[:count]
+            top[offset : offset + count] = np.asarray(chunk_top, dtype=np.float64)[:count]
             if not finished[offset]:
                 state["finished"] += count
             finished[offset : offset + count] = True
@@ -624,6 +716,7 @@ def _run(
                     store_start,
                     np.concatenate([store_maxima[:before], maxima[:prefix]]),
                     np.concatenate([store_failures[:before], failures[:prefix]]),
+                    np.concatenate([store_top[:before], top[:prefix]]),
                 )
             state["prefix"] = prefix
             logger.debug("blocks %d..%d done", start + offset, start + offset + count - 1)
@@ -646,6 +739,7 @@ def _run(
         kind=kind,
         metric=metric,
         maxima=maxima,
+        top=top,
         failures=failures,
         start=start,
         block_size=block_size,
@@ -696,10 +790,10 @@ def block_maxima(
 
     Block `b` (`start <= b < start + blocks`) simulates `block_size` draws of
     `problem.sample_exogenous(jax.random.fold_in(key, b), block_size)` and keeps the largest
-    metric. Chunks of `chunk_blocks` blocks run in one jitted call compiled once (the last chunk
-    is padded); with several JAX devices the chunk's block axis is sharded across them. The
-    maxima are identical whatever `chunk_blocks`, the device count, or an interrupted and resumed
-    store.
+    metric, and its `min(TOP_VALUES, block_size)` largest metrics in `top`. Chunks of
+    `chunk_blocks` blocks run in one jitted call compiled once (the last chunk is padded); with
+    several JAX devices the chunk's block axis is sharded across them. The maxima and top values
+    are identical whatever `chunk_blocks`, the device count, or an interrupted and resumed store.
 
     Args:
         problem: the design problem.
@@ -713,10 +807,11 @@ def block_maxima(
             draws stay near 256 MiB (larger blocks are evaluated in pieces).
         nonfinite: what a NaN/inf metric (a failed simulation) does: `"error"` raises a
             `ValueError` after sampling; `"inf"` counts it as `+inf` (the block maximum is inf).
-        store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima are
-            saved atomically after every chunk; a later call with the same store resumes at the
-            first missing block. A store of another design, key, metric, block size or precision
-            is an error.
+        store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima and
+            top values are saved atomically after every chunk; a later call with the same store
+            resumes at the first missing block. A store of another design, key, metric, block
+            size or precision is an error, and so is one written by an older assay without the
+            top values (delete it or pass another store).
         progress: `progress(done_simulations, total_simulations)`, called before the first chunk
             and after each chunk.
         executor: where the chunks run: `None` (this process, the block axis sharded over its
@@ -732,7 +827,7 @@ def block_maxima(
             made as in double precision, so both certify the same random runs.
 
     Returns:
-        The maxima, failures per block, and sizes, keys and timings.
+        The maxima, top values and failures per block, and sizes, keys and timings.
 
     Example:
         >>> import jax, jax.numpy as jnp, numpyro.distributions as dist
@@ -745,8 +840,8 @@ def block_maxima(
         >>> result = block_maxima(
         ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), blocks=8, block_size=100
         ... )
-        >>> result.maxima.shape, result.simulations
-        ((8,), 800)
+        >>> result.maxima.shape, result.top.shape, result.simulations
+        ((8,), (8, 16), 800)
     """
 
     return _run(
@@ -859,7 +954,8 @@ def slope_maxima(
             `"single"` the slopes' distances are taken between the float32 draws simulated).
 
     Returns:
-        The slope maxima with `kind="sensitivity"` and `vary` set.
+        The slope maxima (and in `top` each block's largest slopes) with `kind="sensitivity"`
+        and `vary` set.
 
     Example:
         >>> result = slope_maxima(
