@@ -25,7 +25,7 @@ from typing import Any
 import jax
 import numpy as np
 
-OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY = 0, 1, 2, 3, 4
+OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY = 0, 1, 2, 3, 4, 5
 """The stage constants folded into a seed's key."""
 
 SEED_LIMIT = 2**63
@@ -120,3 +120,13 @@ def coverage_key(seed: int, parent: int) -> jax.Array:
     if isinstance(parent, bool) or not isinstance(parent, int | np.integer) or parent < 0:
         raise ValueError(f"parent must be an index >= 0, got {parent!r}")
     return jax.random.fold_in(jax.random.key(check_seed(seed)), parent)
+
+
+def battery_key(seed: int) -> jax.Array:
+    """The key of `assay coverage --battery` (cell `i` of the battery folds in `i`).
+
+    Example:
+        >>> battery_key(0).shape
+        ()
+    """
+    return _stage(seed, BATTERY)

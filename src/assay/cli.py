@@ -10,7 +10,7 @@ import logging
 import os
 import signal
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -544,6 +544,8 @@ def command_coverage(args: argparse.Namespace) -> int:
     )
     if args.repetitions < 1:
         raise UsageError(f"--repetitions must be an integer >= 1, got {args.repetitions}")
+    if args.battery is not None:
+        return _battery(args)
     parents = _parents(args.parents, list(PARENTS))
     out = check_output(args.out, kind="file") if args.out else None
     results = _stored_coverage(out)
@@ -593,6 +595,79 @@ def command_coverage(args: argparse.Namespace) -> int:
     if out is not None:
         print(f"wrote {out}")
     return 0
+
+
+def _battery(args: argparse.Namespace) -> int:
+    """`assay coverage --battery NAME`: the stated bound on every parent, block size and count."""
+    from assay._io import atomic_write_json
+    from assay._keys import battery_key
+    from assay.certify.coverage import BATTERIES, BatteryCell, run_battery
+    from assay.pipeline import check_output
+
+    out = check_output(args.out, kind="file") if args.out else None
+    identity = {"battery": args.battery, "level": args.level, "seed": args.seed}
+    done: dict[str, BatteryCell] = {}
+    if out is not None and out.is_file():
+        stored = json.loads(out.read_text(encoding="utf-8"))
+        if stored.get("identity") != identity:
+            raise UsageError(
+                f"{out} holds another battery ({stored.get('identity')}), not {identity}; "
+                "delete it or give another --out"
+            )
+        done = {name: BatteryCell.from_dict(cell) for name, cell in stored["cells"].items()}
+    cells: dict[str, BatteryCell] = dict(done)
+
+    def save(name: str, cell: BatteryCell) -> None:
+        cells[name] = cell
+        if out is not None:
+            atomic_write_json(
+                out,
+                {"identity": identity, "cells": {k: v.to_dict() for k, v in cells.items()}},
+            )
+
+    parents, sizes, counts, repetitions = BATTERIES[args.battery]
+    print(
+        f"battery {args.battery!r}: {len(parents)} parents x block sizes {list(sizes)} x "
+        f"blocks {list(counts)}, {repetitions} certificates each"
+        + (f"; {len(done)} cells resumed from {out}" if done else ""),
+        file=sys.stderr,
+    )
+    try:
+        cells = run_battery(
+            args.battery,
+            key=battery_key(args.seed),
+            content=args.level,
+            confidence=args.level,
+            done=done,
+            on_cell=save,
+        )
+    except KeyboardInterrupt:
+        return _interrupted(out, "cells")
+    print(battery_table(cells))
+    if out is not None:
+        print(f"wrote {out}")
+    return 0
+
+
+def battery_table(cells: Mapping[str, Any]) -> str:
+    """The battery as a Markdown table, one row a cell (what the README shows)."""
+    lines = [
+        "| parent | ξ | block size | blocks | coverage (95% interval) | median bound / truth "
+        "| stated rule: calibrated / order / none | calibrated GEV alone |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cell in cells.values():
+        stated = cell.stated
+        used = cell.rules_used
+        alone = cell.calibrated
+        alone_text = f"{alone.fraction:.3f} of {alone.present}" if alone.present else "n/a"
+        lines.append(
+            f"| {cell.parent} | {cell.xi:g} | {cell.block_size:,} | {cell.blocks:,} | "
+            f"{stated.fraction:.3f} [{stated.ci_low:.3f}, {stated.ci_high:.3f}] | "
+            f"{stated.median_ratio:.3f} | {used['calibrated']} / {used['order']} / "
+            f"{used['none']} | {alone_text} |"
+        )
+    return "\n".join(lines)
 
 
 def _interrupted(out: str | Path | None, items: str) -> int:
@@ -815,6 +890,13 @@ def build_parser() -> argparse.ArgumentParser:
     fit.set_defaults(handler=command_fit_gev)
 
     coverage = commands.add_parser("coverage", help="how often bounds hold on known parents")
+    coverage.add_argument(
+        "--battery",
+        choices=("quick", "full"),
+        help="run a battery of the stated bound over parents, block sizes and block counts "
+        "(quick: 6 parents at 200 blocks of 100; full: every parent at block sizes 10, 100, "
+        "1000 and 100, 200, 1000 blocks, 200 certificates each)",
+    )
     coverage.add_argument("--parents", help="comma-separated parents (default: all)")
     coverage.add_argument("--repetitions", type=int, default=100)
     coverage.add_argument("--blocks", type=int, default=200)

@@ -8,10 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
+import scipy.stats
 
 from assay.certify import certificate as certificate_module
 from assay.certify.certificate import RULES, Certificate, certify, sensitivity
 from assay.certify.gev import fit_gev
+from assay.certify.rules import rule_description
 from assay.certify.sampling import block_maxima, design_hash
 from assay.problem import DesignProblem
 
@@ -54,10 +56,15 @@ def test_fit_and_holdout_blocks_are_disjoint(certificate):
 def test_bounds_and_statement(certificate):
     fit = certificate.fit
     assert set(certificate.bounds) == set(RULES)
-    for rule in RULES:
+    for rule in ("coherent", "paper", "order"):
         assert certificate.bounds[rule] == fit.bound(0.97, 0.97, rule)
-    assert certificate.bound == certificate.bounds["coherent"]
-    # the coherent bound covers 97% of blocks with margin: above the fitted 97% quantile
+    stated = certificate.stated
+    assert certificate.bound == certificate.bounds["guarded"] == stated.bound
+    assert certificate.bounds["calibrated"] == stated.calibrated
+    # 80 blocks are too few for a 97%/97% order statistic (115 needed): a model extrapolation
+    assert certificate.bounds["order"] is None and stated.extrapolated
+    assert stated.rule == "calibrated" and "model extrapolation" in stated.reason
+    # the calibrated bound covers 97% of blocks with margin: above the fitted 97% quantile
     assert certificate.bound > float(fit.quantile(0.97))
     assert certificate.prob_bounded == fit.prob_bounded()
     assert certificate.soundness is not None
@@ -65,15 +72,40 @@ def test_bounds_and_statement(certificate):
     statement = certificate.statement
     assert statement.startswith("With 97% confidence, at least 97% of blocks of 50 runs")
     assert f"at or below {certificate.bound:.3g}" in statement
-    assert f"P(ξ<0)={certificate.prob_bounded:.2f}" in statement
-    assert "6,000 simulations" in statement
+    assert stated.reason in statement
+    exceedances = certificate.exceedances
+    assert exceedances.threshold == certificate.bound and exceedances.samples == 6000
+    assert f"{exceedances.count:,} of 6,000 runs exceed {certificate.bound:.3g}" in statement
     if not certificate.credibly_bounded:
-        assert certificate.endpoint_bound is None
-        assert "not credibly bounded" in statement
+        assert "no run exceeds" not in statement
     table = certificate.summary_table()
     assert f"{certificate.bound:.3g}" in table
     assert "6,000" in table
     assert statement in table
+    for rule in RULES:
+        assert rule_description(rule) in table
+
+
+def test_the_exceedance_count_is_exact_and_its_interval_is_clopper_pearson():
+    problem = simple_problem()
+    key = jax.random.key(8)
+    threshold = 2.5
+    result = certify(
+        problem, DESIGN, key=key, blocks=20, block_size=30, holdout=5, threshold=threshold
+    )
+    sample = block_maxima(problem, DESIGN, key=key, blocks=25, block_size=30)
+    exceedances = result.exceedances
+    # every sample above 2.5 is among its block's 16 largest here (count below 16 a block)
+    assert exceedances.exact
+    assert exceedances.count == int(np.sum(sample.top > threshold))
+    assert exceedances.samples == 25 * 30
+    # Clopper-Pearson: the limits are the beta quantiles at (1 -/+ 0.97) / 2
+    k, n = exceedances.count, exceedances.samples
+    assert exceedances.low == pytest.approx(scipy.stats.beta.ppf(0.015, k, n - k + 1))
+    assert exceedances.high == pytest.approx(scipy.stats.beta.ppf(0.985, k + 1, n - k))
+    for bad in (math.nan, "high", math.inf):
+        with pytest.raises(ValueError, match="threshold must be"):
+            certify(problem, DESIGN, key=key, blocks=10, block_size=5, holdout=0, threshold=bad)
 
 
 def test_provenance(certificate):
@@ -131,8 +163,16 @@ def test_a_bounded_tail_states_its_end_point():
     assert certificate.soundness is None
     # the true end point is 1; a 97% upper confidence bound on it should not be far below or above
     assert 0.99 < certificate.endpoint_bound < 1.2
-    assert f"no run exceeds {certificate.endpoint_bound:.3g}" in certificate.statement
-    assert "the tail is credibly bounded" in certificate.statement
+    # The end point is the model's extrapolation, never stated as a fact about every run.
+    statement = certificate.statement
+    assert "no run exceeds" not in statement.replace("not a guarantee that no run exceeds", "")
+    assert (
+        f"the fitted distribution's upper end point is at most {certificate.endpoint_bound:.3g}: "
+        "a model extrapolation, not a guarantee that no run exceeds it"
+    ) in statement
+    # 150 blocks reach the order statistic; xi-hat near -1/2 is at the edge of regular ML
+    assert certificate.stated.order is not None
+    assert certificate.bound >= certificate.stated.order
 
 
 def linear_problem():
@@ -171,7 +211,8 @@ def test_sensitivity_of_a_linear_function_finds_its_lipschitz_constant():
     statement = certificate.statement
     assert "pairs of runs" in statement
     assert "Lipschitz in (x0, x1, x2, x3, x4)" in statement
-    assert f"constant at most {certificate.endpoint_bound:.3g}" in statement
+    assert f"end point is at most {certificate.endpoint_bound:.3g}" in statement
+    assert "not a proof that cost∘S is Lipschitz" in statement
 
 
 def failing_problem():
@@ -219,15 +260,21 @@ def test_bad_arguments():
         sensitivity(problem, DESIGN, vary=["c"], **good)
 
 
-def test_constant_maxima_give_a_clear_error():
+def test_constant_maxima_state_the_order_statistic_or_no_bound():
+    # A metric saturated at a limit: every block's maximum is the limit, no GEV can be fitted.
     problem = DesignProblem(
         DESIGN,
         exogenous={"a": dist.Normal(0.0, 1.0)},
-        simulate=lambda theta, phi: theta[0] + 0.0 * phi["a"],
+        simulate=lambda theta, phi: jnp.minimum(theta[0] * phi["a"], -3.0),
         cost=lambda trace: trace,
     )
-    with pytest.raises(ValueError, match="cannot fit a GEV to the 10 block maxima of 'cost'"):
-        certify(problem, DESIGN, key=jax.random.key(0), blocks=10, block_size=5, holdout=0)
+    few = certify(problem, DESIGN, key=jax.random.key(0), blocks=10, block_size=5, holdout=0)
+    assert few.fit is None and few.bound is None
+    assert few.statement.startswith("No bound is certified")
+    assert "an atom" in few.statement and "too few" in few.statement
+    many = certify(problem, DESIGN, key=jax.random.key(0), blocks=120, block_size=5, holdout=0)
+    assert many.bound == -3.0 and many.stated.rule == "order"
+    assert "at or below -3" in many.statement
 
 
 def test_a_bayesian_fit_gets_a_key_derived_from_the_certificate_key(monkeypatch):

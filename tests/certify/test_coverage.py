@@ -6,9 +6,10 @@ import math
 import jax
 import numpy as np
 import pytest
+import scipy.special
 import scipy.stats
 
-from assay.certify.coverage import PARENTS, coverage_study
+from assay.certify.coverage import BATTERIES, PARENTS, battery_cell, coverage_study, run_battery
 
 
 @pytest.mark.parametrize("name", ["exponential", "gev0.2", "pareto"])
@@ -57,3 +58,69 @@ def test_default_rule_coverage_matches_confidence(parent):
     assert 1.0 <= c.median_ratio < 1.5
     # Wilks' bound is exact at any sample size: coverage >= 0.97 in expectation.
     assert r.rules["order"].ci_high >= 0.97
+
+
+@pytest.mark.slow
+def test_the_stated_bound_holds_on_the_quick_battery():
+    # 100 certificates a cell. If a cell's true coverage is at least 0.97, the number holding is
+    # at least Binomial(100, 0.97), which falls to 92 or below with probability about 0.02: a
+    # cell below 0.93 is evidence of a broken rule, not bad luck (the key is fixed).
+    cells = run_battery("quick", key=jax.random.key(11))
+    parents, sizes, counts, repetitions = BATTERIES["quick"]
+    assert len(cells) == len(parents) * len(sizes) * len(counts)
+    for name, cell in cells.items():
+        assert cell.stated.absent == 0, name  # 200 blocks reach the order statistic
+        assert cell.stated.fraction >= 0.93, (name, cell.stated)
+        assert sum(cell.rules_used.values()) == repetitions
+    # Bounded parents are certified by the order statistic, and tightly.
+    assert cells["power-diverging/100x200"].rules_used["order"] == repetitions
+    assert cells["uniform/100x200"].stated.median_ratio < 1.01
+
+
+@pytest.mark.slow
+def test_the_battery_can_fail_a_rule_it_should():
+    # The chi-square profile bound alone on a parent whose density diverges at its end point
+    # (xi = -2): the fit sits at the search limit and the bound covers far below 97%.
+    result = coverage_study(
+        "power-diverging",
+        key=jax.random.key(11),
+        block_size=100,
+        blocks=200,
+        repetitions=40,
+        rules=("coherent",),
+    )
+    assert result.rules["coherent"].fraction < 0.5
+
+
+def test_battery_parents_have_exact_block_maxima():
+    # The new parents' block maxima against their closed-form block-maximum CDFs F^n.
+    n = 100
+    limit = -scipy.special.ndtri(1e-3)
+    cdfs = {
+        "power-diverging": lambda x: (1 - (1 - x) ** 0.5) ** n,
+        "power-vanishing": lambda x: (1 - (1 - x) ** 5) ** n,
+        "lognormal": lambda x: scipy.stats.lognorm.cdf(x, 1.0) ** n,
+        "student-t3": lambda x: scipy.stats.t.cdf(x, 3) ** n,
+        "gev0.5": lambda x: scipy.stats.genextreme.cdf(x, -0.5) ** n,
+        "saturated-normal": lambda x: np.where(x >= limit, 1.0, scipy.stats.norm.cdf(x) ** n),
+    }
+    log_u = np.log(np.random.default_rng(4).uniform(size=2000))
+    for name, cdf in cdfs.items():
+        m = PARENTS[name].block_maxima(log_u, n)
+        if name == "saturated-normal":
+            # An atom at the limit of probability 1 - (1 - 1e-3)^100 = 0.095.
+            atom = np.mean(m == limit)
+            assert abs(atom - (1 - (1 - 1e-3) ** n)) < 4 * math.sqrt(0.095 * 0.905 / 2000)
+            m = m[m < limit]
+            below = scipy.stats.norm.cdf(limit) ** n
+            conditional = scipy.stats.kstest(m, lambda x, b=below: scipy.stats.norm.cdf(x) ** n / b)
+            assert conditional.pvalue > 0.01
+        else:
+            assert scipy.stats.kstest(m, cdf).pvalue > 0.01, name
+
+
+def test_unknown_battery_and_parent():
+    with pytest.raises(ValueError, match="unknown battery 'huge'"):
+        run_battery("huge", key=jax.random.key(0))
+    with pytest.raises(ValueError, match="the known parents are"):
+        battery_cell("cauchy", key=jax.random.key(0), block_size=10, blocks=20, repetitions=2)

@@ -33,6 +33,14 @@ from jaxtyping import Float
 
 from assay._types import Design, Key
 from assay.certify.gev import GEVFit, fit_gev
+from assay.certify.rules import (
+    RULES,
+    STATED_RULE,
+    StatedBound,
+    clopper_pearson,
+    guarded_bounds,
+    order_bounds,
+)
 from assay.certify.sampling import (
     BlockMaxima,
     Precision,
@@ -45,19 +53,77 @@ from assay.certify.sampling import (
 from assay.certify.soundness import Soundness, ks_soundness
 from assay.problem import DesignProblem
 
-__all__ = ["RULES", "Certificate", "certify", "sensitivity"]
-
-RULES = ("coherent", "paper", "order")
-"""The bound rules of `GEVFit.bound`, all computed; `coherent` is the one stated."""
+__all__ = ["RULES", "Certificate", "Exceedances", "certify", "sensitivity"]
 
 _FIT_STREAM = 2**32 - 1
 """`fold_in(key, _FIT_STREAM)` is the Bayesian fit's key when no `fit_key` is given; block
 indices stay below 2**31, so it never equals a block's key."""
 
 _KS_ALPHA = 0.05
+_FORMAT = "assay-certificate-2"
+"""Version 2 added `stated`, `exceedances` and `diagnostics`; version 1 files still load."""
 
 
 # --- the certificate ----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Exceedances:
+    """Runs above a threshold among all of a certificate's simulations: exact and model-free.
+
+    Attributes:
+        threshold: the threshold (by default the stated bound).
+        count: samples strictly above it, over every block (held-out blocks included).
+        exact: whether `count` is exact; it is a lower bound when some block had more values
+            above the threshold than the sampler keeps (`sampling.TOP_VALUES`).
+        samples: the samples counted (runs, or pairs of runs for sensitivity).
+        level: the confidence of the interval.
+        low: the Clopper-Pearson lower limit of the exceedance probability per sample.
+        high: the Clopper-Pearson upper limit (two-sided at `level`).
+    """
+
+    threshold: float
+    count: int
+    exact: bool
+    samples: int
+    level: float
+    low: float
+    high: float
+
+    @classmethod
+    def count_above(cls, sample: BlockMaxima, threshold: float, level: float) -> Exceedances:
+        """Count `sample`'s values above `threshold` with a `level` Clopper-Pearson interval."""
+        count, exact = sample.exceedances(threshold)
+        samples = sample.blocks * sample.block_size
+        low, high = clopper_pearson(count, samples, level)
+        return cls(float(threshold), count, exact, samples, level, low, high)
+
+    def sentence(self, units: str) -> str:
+        """E.g. "3 of 1,200,000 runs exceed 0.21 (probability per run at most 7.2e-06, ...)"."""
+        at_least = "" if self.exact else "at least "
+        return (
+            f"{at_least}{self.count:,} of {self.samples:,} {units} exceed "
+            f"{_number(self.threshold)} "
+            f"(probability per sample {_number(self.low)} to {_number(self.high)}, "
+            f"{_percent(self.level)} Clopper-Pearson)"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return dict(self.__dict__)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Exceedances:
+        """Inverse of `to_dict`."""
+        return cls(
+            threshold=float(data["threshold"]),
+            count=int(data["count"]),
+            exact=bool(data["exact"]),
+            samples=int(data["samples"]),
+            level=float(data["level"]),
+            low=float(data["low"]),
+            high=float(data["high"]),
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -79,12 +145,19 @@ class Certificate:
         failures: failed samples (non-finite metric or slope), all blocks.
         failed_blocks: indices of the blocks with failures.
         fit: the GEV fit of `maxima`, `None` when there were failures.
-        bounds: rule -> bound (`None` where a rule has no answer, e.g. too few blocks for
-            `order`); `inf` for every rule when there were failures.
-        bound: the `coherent` bound, the one the statement states.
+        bounds: rule -> bound for every rule of `assay.certify.rules.RULES` (`None` where a
+            rule has no answer, e.g. too few blocks for `order`); `inf` for every rule when
+            there were failures.
+        bound: the stated bound (rule `"guarded"`): see `stated` for which number it is and why.
+        stated: the stated bound's rule and reason (`None` when there were failures).
         prob_bounded: P(ξ < 0) under the fit.
-        endpoint_bound: a `confidence` upper bound on the end point (the largest value any run
-            can reach), set only when the tail is credibly bounded (`prob_bounded >= confidence`).
+        endpoint_bound: a `confidence` upper limit of the fitted distribution's end point, set
+            only when P(ξ<0) >= `confidence`. It is the GEV model's extrapolation beyond the
+            data, not a guarantee that no run exceeds it.
+        exceedances: the samples above a threshold (by default the stated bound) among all
+            simulations, with a Clopper-Pearson interval: the model-free companion of the bound.
+        diagnostics: JSON-ready checks of the fit (Anderson-Darling on the held-out blocks,
+            block-size stability, GEV diagnostic plots' data, a threshold model), by name.
         soundness: one-sided KS tests of the fit against the held-out maxima.
         statement: one sentence saying what the bound means.
         provenance: design hash, key data, sizes, versions, UTC time and timings.
@@ -111,6 +184,9 @@ class Certificate:
     soundness: Soundness | None
     statement: str
     provenance: Mapping[str, Any]
+    stated: StatedBound | None = None
+    exceedances: Exceedances | None = None
+    diagnostics: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def level(self) -> float:
@@ -119,15 +195,24 @@ class Certificate:
 
     @property
     def credibly_bounded(self) -> bool:
-        """Whether P(ξ < 0) reaches `confidence` (the tail has a finite end point)."""
-        return self.prob_bounded is not None and self.prob_bounded >= self.confidence
+        """Whether P(ξ < 0) reaches `confidence` and the end point's upper limit is finite.
+
+        Evidence about the tail of block maxima under the GEV model, not a proof of bounded
+        support: a Gaussian noise can give a fitted ξ < 0 and still no finite supremum.
+        """
+        return (
+            self.prob_bounded is not None
+            and self.prob_bounded >= self.confidence
+            and self.endpoint_bound is not None
+            and math.isfinite(self.endpoint_bound)
+        )
 
     # --- serialization --------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (inf as Python's JSON writes it); inverse of `from_dict`."""
         return {
-            "format": "assay-certificate-1",
+            "format": _FORMAT,
             "kind": self.kind,
             "metric": self.metric,
             "vary": None if self.vary is None else list(self.vary),
@@ -149,16 +234,20 @@ class Certificate:
             "soundness": None if self.soundness is None else self.soundness.to_dict(),
             "statement": self.statement,
             "provenance": _plain(self.provenance),
+            "stated": None if self.stated is None else self.stated.to_dict(),
+            "exceedances": None if self.exceedances is None else self.exceedances.to_dict(),
+            "diagnostics": _plain(dict(self.diagnostics)),
         }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Certificate:
         """A certificate from `to_dict`'s output."""
-        if data.get("format") != "assay-certificate-1":
+        if data.get("format") not in (_FORMAT, "assay-certificate-1"):
             raise ValueError(
-                f"not an assay certificate: format is {data.get('format')!r}, "
-                "expected 'assay-certificate-1'"
+                f"not an assay certificate: format is {data.get('format')!r}, expected {_FORMAT!r}"
             )
+        stated = data.get("stated")
+        exceedances = data.get("exceedances")
         return cls(
             kind=data["kind"],
             metric=str(data["metric"]),
@@ -181,6 +270,9 @@ class Certificate:
             soundness=None if data["soundness"] is None else Soundness.from_dict(data["soundness"]),
             statement=str(data["statement"]),
             provenance=dict(data["provenance"]),
+            stated=None if stated is None else StatedBound.from_dict(stated),
+            exceedances=None if exceedances is None else Exceedances.from_dict(exceedances),
+            diagnostics=dict(data.get("diagnostics") or {}),
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -216,6 +308,25 @@ class Certificate:
             raise ValueError(f"{str(path)!r} is not JSON: {error}") from None
         return cls.from_dict(data)
 
+    def bound_rows(self) -> list[tuple[str, float | None, str]]:
+        """(label, number, what the number is) for every bound rule and the end point.
+
+        One place for the rows the terminal table and the HTML report show.
+        """
+        rows = []
+        for rule, meaning in RULES.items():
+            marker = " (stated)" if rule == STATED_RULE else ""
+            rows.append((f"bound, {rule} rule{marker}", self.bounds.get(rule), meaning))
+        rows.append(
+            (
+                "fitted end point, upper limit",
+                self.endpoint_bound,
+                "the GEV model's extrapolation of the largest value, not a guarantee that no "
+                "run exceeds it; given only when P(ξ<0) reaches the confidence",
+            )
+        )
+        return rows
+
     def summary_table(self) -> str:
         """The certificate's numbers as an aligned two-column table, for a terminal."""
         rows: list[tuple[str, str]] = [
@@ -240,10 +351,13 @@ class Certificate:
                 ("xi", f"{fit.xi:.6g} (se {fit.se_xi:.3g})"),
                 ("P(xi < 0)", _number(self.prob_bounded)),
             ]
-        for rule in RULES:
-            marker = " (stated)" if rule == "coherent" else ""
-            rows.append((f"bound, {rule} rule{marker}", _number(self.bounds.get(rule))))
-        rows.append(("end point bound", _number(self.endpoint_bound)))
+        for name, value, meaning in self.bound_rows():
+            rows.append((name, f"{_number(value)}  ({meaning})"))
+        if self.stated is not None:
+            rows.append(("why this bound", self.stated.reason))
+        if self.exceedances is not None:
+            units = "pairs" if self.kind == "sensitivity" else "runs"
+            rows.append(("runs above threshold", self.exceedances.sentence(units)))
         if self.soundness is not None:
             for row in _soundness_rows(self.soundness):
                 rows.append(
@@ -328,6 +442,16 @@ def _check_level(name: str, value: Any) -> float:
     return float(value)
 
 
+def _check_threshold(threshold: Any) -> float | None:
+    if threshold is None:
+        return None
+    if isinstance(threshold, bool) or not isinstance(threshold, int | float):
+        raise ValueError(f"threshold must be a number or None, got {threshold!r}")
+    if not math.isfinite(threshold):
+        raise ValueError(f"threshold must be finite, got {threshold!r}")
+    return float(threshold)
+
+
 def _check_common(
     blocks: Any, holdout: Any, method: Any, content: Any, confidence: Any, executor: Any
 ) -> tuple[float, float]:
@@ -365,10 +489,11 @@ def _statement(
     simulations: int,
     failures: int,
     failed_blocks: Sequence[int],
-    bound: float | None,
+    stated: StatedBound | None,
     prob_bounded: float | None,
     endpoint_bound: float | None,
     soundness: Soundness | None,
+    exceedances: Exceedances | None,
 ) -> str:
     units = "random pairs of runs" if kind == "sensitivity" else "runs"
     if kind == "sensitivity":
@@ -384,52 +509,97 @@ def _statement(
             f"non-finite {metric} (in blocks {shown}), so the largest {what} must be treated as "
             "unbounded until those runs are fixed."
         )
+    assert stated is not None
+    bound = stated.bound
+    if bound is None or math.isnan(bound):
+        return (
+            f"No bound is certified for the largest {what} in blocks of {block_size:,} {units}: "
+            f"{stated.reason}."
+        )
     head = (
         f"With {_percent(confidence)} confidence, at least {_percent(content)} of blocks of "
         f"{block_size:,} {units} have a largest {what}"
     )
-    if bound is None or math.isnan(bound):
-        return (
-            f"No bound could be computed for the largest {what} in blocks of {block_size:,} "
-            f"{units} from {blocks:,} blocks."
-        )
     if math.isinf(bound):
         claim = f"{head} that no finite level bounds (the fitted tail is too heavy)"
     else:
         claim = f"{head} at or below {_number(bound)}"
-    assert prob_bounded is not None
-    bounded = prob_bounded >= confidence
-    if bounded and endpoint_bound is not None and math.isfinite(endpoint_bound):
-        if kind == "sensitivity":
-            claim += (
-                f", and ξ<0 is evidence that {metric}∘S is Lipschitz in {_names(vary or ())} "
-                f"with constant at most {_number(endpoint_bound)}"
+    notes = [f"by the {stated.reason}"]
+    if prob_bounded is not None:
+        finite_end = endpoint_bound is not None and math.isfinite(endpoint_bound)
+        if prob_bounded >= confidence and finite_end:
+            assert endpoint_bound is not None
+            if kind == "sensitivity":
+                notes.append(
+                    f"the fitted slope distribution's upper end point is at most "
+                    f"{_number(endpoint_bound)}: a model extrapolation, not a proof that "
+                    f"{metric}∘S is Lipschitz in {_names(vary or ())} with that constant"
+                )
+            else:
+                notes.append(
+                    f"the fitted distribution's upper end point is at most "
+                    f"{_number(endpoint_bound)}: a model extrapolation, not a guarantee that "
+                    "no run exceeds it"
+                )
+        elif prob_bounded >= confidence:
+            notes.append(
+                f"P(ξ<0)={prob_bounded:.2f}, but the end point's upper confidence limit is "
+                "infinite, so no end point is stated"
             )
         else:
-            claim += f", and no run exceeds {_number(endpoint_bound)}"
-    tail = (
-        f"the tail is credibly bounded, P(ξ<0)={prob_bounded:.2f}"
-        if bounded
-        else f"the tail is not credibly bounded, P(ξ<0)={prob_bounded:.2f}"
-    )
-    if not bounded and kind == "sensitivity":
-        tail += f", so {metric}∘S may not be Lipschitz in {_names(vary or ())}"
-    tail += f"; {simulations:,} simulations"
+            tail = f"the fitted tail is not credibly bounded, P(ξ<0)={prob_bounded:.2f}"
+            if kind == "sensitivity":
+                tail += f", so {metric}∘S may not be Lipschitz in {_names(vary or ())}"
+            notes.append(tail)
+    if exceedances is not None:
+        notes.append(exceedances.sentence("pairs" if kind == "sensitivity" else "runs"))
+    else:
+        notes.append(f"{simulations:,} simulations")
     if soundness is not None:
         optimistic, conservative = _ks_verdicts(soundness)
         if optimistic:
-            tail += (
-                f"; WARNING: a KS test on {holdout:,} held-out blocks finds the fit falsely "
+            notes.append(
+                f"WARNING: a KS test on {holdout:,} held-out blocks finds the fit falsely "
                 "optimistic, so the bound may be too low"
             )
         elif conservative:
-            tail += f"; held-out KS tests on {holdout:,} blocks find the fit conservative"
+            notes.append(f"held-out KS tests on {holdout:,} blocks find the fit conservative")
         else:
-            tail += f"; the fit passes KS tests on {holdout:,} held-out blocks"
-    return f"{claim} ({tail})."
+            notes.append(f"the fit passes KS tests on {holdout:,} held-out blocks")
+    return f"{claim} ({'; '.join(notes)})."
 
 
 # --- the shared pipeline ------------------------------------------------------------------------
+
+
+def _constant_maxima(maxima: np.ndarray, content: float, confidence: float) -> StatedBound:
+    """Every block's maximum at one value (a metric saturated at a limit): no GEV can be
+    fitted, and the order statistic (that value) is the distribution-free bound."""
+    orders = order_bounds(maxima[None, :], content, confidence)
+    value = float(maxima[0])
+    if orders is None:
+        return StatedBound(
+            None,
+            None,
+            f"no bound: all {maxima.size} block maxima equal {value:.6g} (an atom), so no GEV "
+            "can be fitted, and they are too few for a distribution-free bound",
+            None,
+            None,
+            True,
+            False,
+            None,
+        )
+    return StatedBound(
+        value,
+        "order",
+        f"order statistic: all {maxima.size} block maxima equal {value:.6g} (an atom, e.g. a "
+        "saturated metric), so no GEV can be fitted",
+        None,
+        value,
+        False,
+        False,
+        None,
+    )
 
 
 def _certificate(
@@ -443,6 +613,7 @@ def _certificate(
     confidence: float,
     fit_key: Key | None,
     fit_options: Mapping[str, Any] | None,
+    threshold: float | None,
     began: float,
 ) -> Certificate:
     fit_maxima = sample.maxima[:blocks].copy()
@@ -452,9 +623,15 @@ def _certificate(
     soundness: Soundness | None = None
     prob_bounded: float | None = None
     endpoint_bound: float | None = None
+    stated: StatedBound | None = None
     if sample.total_failures:
         bounds: dict[str, float | None] = dict.fromkeys(RULES, math.inf)
         bound: float | None = math.inf
+    elif np.ptp(fit_maxima) == 0.0:
+        stated = _constant_maxima(fit_maxima, content, confidence)
+        bounds = dict.fromkeys(RULES)
+        bounds["guarded"] = bounds["order"] = stated.bound
+        bound = stated.bound
     else:
         tick = time.perf_counter()
         if method == "bayes" and fit_key is None:
@@ -466,8 +643,14 @@ def _certificate(
                 f"cannot fit a GEV to the {blocks} block maxima of {sample.metric!r} "
                 f"({sample.kind}): {error}"
             ) from None
-        bounds = {rule: fit.bound(content, confidence, rule) for rule in RULES}  # type: ignore[arg-type]
-        bound = bounds["coherent"]
+        stated = guarded_bounds(fit_maxima[None, :], content, confidence)[0]
+        bounds = {
+            "guarded": stated.bound,
+            "calibrated": stated.calibrated,
+            **{rule: fit.bound(content, confidence, rule) for rule in ("coherent", "paper")},  # type: ignore[arg-type]
+            "order": stated.order,
+        }
+        bound = stated.bound
         prob_bounded = float(fit.prob_bounded())
         if prob_bounded >= confidence:
             endpoint_bound = float(fit.endpoint_bound(confidence))
@@ -476,6 +659,10 @@ def _certificate(
             tick = time.perf_counter()
             soundness = ks_soundness(fit, holdout_maxima, level=confidence, alpha=_KS_ALPHA)
             timings["soundness_s"] = time.perf_counter() - tick
+    exceedances = None
+    level = bound if threshold is None else threshold
+    if level is not None and math.isfinite(level):
+        exceedances = Exceedances.count_above(sample, level, confidence)
     timings["total_s"] = time.perf_counter() - began
     statement = _statement(
         kind=sample.kind,
@@ -489,10 +676,11 @@ def _certificate(
         simulations=sample.simulations,
         failures=sample.total_failures,
         failed_blocks=sample.failed_blocks,
-        bound=bound,
+        stated=stated,
         prob_bounded=prob_bounded,
         endpoint_bound=endpoint_bound,
         soundness=soundness,
+        exceedances=exceedances,
     )
     provenance = {
         "design_hash": sample.design_hash,
@@ -542,6 +730,8 @@ def _certificate(
         soundness=soundness,
         statement=statement,
         provenance=provenance,
+        stated=stated,
+        exceedances=exceedances,
     )
 
 
@@ -569,6 +759,7 @@ def certify(
     executor: Any = None,
     problem_spec: ProblemSpec | str | None = None,
     precision: Precision = "double",
+    threshold: float | None = None,
 ) -> Certificate:
     """Certify the worst case of a metric of a design (the paper's Algorithm 1).
 
@@ -603,6 +794,9 @@ def certify(
         precision: `"double"` or `"single"` (simulate in float32: faster, for a simulator
             that computes in its inputs' precision; see `block_maxima`). Recorded in the
             certificate's provenance.
+        threshold: count the runs above this value among all simulations, with a
+            Clopper-Pearson interval (`Certificate.exceedances`); `None` counts those above
+            the stated bound.
 
     Returns:
         The `Certificate`.
@@ -650,6 +844,7 @@ def certify(
         confidence=confidence,
         fit_key=fit_key,
         fit_options=fit_options,
+        threshold=_check_threshold(threshold),
         began=began,
     )
 
@@ -677,19 +872,21 @@ def sensitivity(
     executor: Any = None,
     problem_spec: ProblemSpec | str | None = None,
     precision: Precision = "double",
+    threshold: float | None = None,
 ) -> Certificate:
     """Certify the sensitivity of a metric to some exogenous names (the paper's Algorithm 2).
 
     As `certify`, on the maxima of slopes |J(φ1) - J(φ2)| / ||φ1 - φ2|| (`slope_maxima`): the
     norm runs over the `vary` names only, the others are frozen at `nominal`. A credibly bounded
-    tail (ξ<0) is evidence that J∘S is Lipschitz in those names with constant at most the end
-    point; otherwise the bound is a high level of the largest slope in a block.
+    tail (ξ<0) is evidence, under the GEV model, that J∘S is Lipschitz in those names; the
+    fitted end point is the model's extrapolation of the constant, not a proof of it.
 
     Args:
         problem, design, key, metric, blocks, block_size, holdout, method, content,
             confidence, nonfinite, store, progress, fit_key, fit_options, chunk_blocks,
-            executor, problem_spec, precision: as in `certify` (`block_size` counts pairs, two
-            simulations each; `problem_spec` names the problem before `nominal` freezes).
+            executor, problem_spec, precision, threshold: as in `certify` (`block_size`
+            counts pairs, two simulations each; `problem_spec` names the problem before
+            `nominal` freezes).
         vary: the exogenous names that vary; `None` means every name the problem does not freeze.
         nominal: values for each name that is neither varied nor frozen in `problem`.
 
@@ -734,5 +931,6 @@ def sensitivity(
         confidence=confidence,
         fit_key=fit_key,
         fit_options=fit_options,
+        threshold=_check_threshold(threshold),
         began=began,
     )

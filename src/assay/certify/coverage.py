@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,8 +26,19 @@ import scipy.stats
 
 from assay._types import Key
 from assay.certify.gev import Rule, fit_gev
+from assay.certify.rules import clopper_pearson, guarded_bounds
 
-__all__ = ["PARENTS", "CoverageResult", "Parent", "RuleCoverage", "coverage_study"]
+__all__ = [
+    "BATTERIES",
+    "PARENTS",
+    "BatteryCell",
+    "CoverageResult",
+    "Parent",
+    "RuleCoverage",
+    "battery_cell",
+    "coverage_study",
+    "run_battery",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -81,17 +93,55 @@ def _exp_tail(s: np.ndarray) -> np.ndarray:
         return -np.log(s)
 
 
+def _power_tail(a: float) -> Callable[[np.ndarray], np.ndarray]:
+    """F(x) = 1 - (1 - x)^a on [0, 1]: the density vanishes (a > 1) or diverges (a < 1) at the
+    end point 1; block maxima tend to xi = -1/a."""
+
+    def q(s: np.ndarray) -> np.ndarray:
+        return 1.0 - s ** (1.0 / a)
+
+    return q
+
+
+def _saturated_normal_tail(s: np.ndarray) -> np.ndarray:
+    """A standard normal metric clipped at its 0.999 quantile: an atom of 1e-3 at the limit
+    (a saturated error), so large blocks' maxima sit at the limit with positive probability."""
+    limit = -scipy.special.ndtri(1e-3)
+    with np.errstate(divide="ignore"):
+        return np.minimum(-scipy.special.ndtri(s), limit)
+
+
+def _lognormal_tail(s: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", over="ignore"):
+        return np.exp(-scipy.special.ndtri(s))
+
+
+def _student_t3_tail(s: np.ndarray) -> np.ndarray:
+    return np.asarray(scipy.stats.t.isf(s, 3), dtype=np.float64)
+
+
 PARENTS: dict[str, Parent] = {
     "uniform": Parent("uniform", lambda s: 1.0 - s, -1.0),
+    "power-diverging": Parent("power-diverging", _power_tail(0.5), -2.0),
+    "power-linear": Parent("power-linear", _power_tail(2.0), -0.5),
+    "power-vanishing": Parent("power-vanishing", _power_tail(5.0), -0.2),
+    "saturated-normal": Parent("saturated-normal", _saturated_normal_tail, -math.inf),
     "normal": Parent("normal", lambda s: -scipy.special.ndtri(s), 0.0),
     "exponential": Parent("exponential", _exp_tail, 0.0),
+    "lognormal": Parent("lognormal", _lognormal_tail, 0.0),
     "pareto": Parent("pareto", _pareto_tail, 1.0 / 3.0),
+    "student-t3": Parent("student-t3", _student_t3_tail, 1.0 / 3.0),
     "gev-0.3": Parent("gev-0.3", _gev_tail(-0.3), -0.3),
     "gev0": Parent("gev0", _gev_tail(0.0), 0.0),
     "gev0.2": Parent("gev0.2", _gev_tail(0.2), 0.2),
+    "gev0.5": Parent("gev0.5", _gev_tail(0.5), 0.5),
 }
-"""Parents with exactly known block maxima: pareto has tail index alpha = 3 (x >= 1);
-the gev parents are GEV(0, 1, xi), whose block maxima are again GEV."""
+"""Parents with exactly known block maxima. Bounded: uniform (xi = -1) and the power parents
+F(x) = 1 - (1 - x)^a (a = 0.5, 2, 5: xi = -2, -0.5, -0.2; the density diverges at the end point
+for a < 1), and a normal saturated at its 0.999 quantile (an atom at the limit). Light: normal,
+exponential, lognormal (xi = 0, slow to reach it). Heavy: Pareto with tail index 3 (x >= 1),
+Student t with 3 degrees of freedom. The gev parents are GEV(0, 1, xi), whose block maxima are
+again GEV. `xi` is the limiting shape of block maxima (-inf for the atom)."""
 
 
 @dataclass(frozen=True)
@@ -154,15 +204,6 @@ class CoverageResult:
         d = {k: v for k, v in self.__dict__.items() if k != "rules"}
         d["rules"] = {k: v.to_dict() for k, v in self.rules.items()}
         return d
-
-
-def _clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    if n == 0:
-        return math.nan, math.nan
-    a = (1.0 - level) / 2.0
-    lo = 0.0 if k == 0 else float(scipy.stats.beta.ppf(a, k, n - k + 1))
-    hi = 1.0 if k == n else float(scipy.stats.beta.ppf(1.0 - a, k + 1, n - k))
-    return lo, hi
 
 
 _TASKS_PER_DEVICE = 4
@@ -287,7 +328,7 @@ def coverage_study(
     for rule in rules:
         present = np.array([b for b in bounds[rule] if b is not None], dtype=np.float64)
         holding = int(np.sum(present >= q_true))
-        ci_lo, ci_hi = _clopper_pearson(holding, present.size)
+        ci_lo, ci_hi = clopper_pearson(holding, present.size, 0.95)
         ratio = float(np.nanmedian(present / q_true)) if np.any(np.isfinite(present)) else math.nan
         out[rule] = RuleCoverage(
             rule=rule,
@@ -310,3 +351,198 @@ def coverage_study(
         true_quantile=q_true,
         rules=out,
     )
+
+
+# --- the battery --------------------------------------------------------------------------------
+
+BATTERIES: dict[str, tuple[tuple[str, ...], tuple[int, ...], tuple[int, ...], int]] = {
+    "quick": (
+        ("uniform", "power-diverging", "saturated-normal", "normal", "pareto", "gev0.5"),
+        (100,),
+        (200,),
+        100,
+    ),
+    "full": (tuple(PARENTS), (10, 100, 1000), (100, 200, 1000), 200),
+}
+"""Battery name -> (parents, block sizes, block counts, repetitions per cell)."""
+
+
+@dataclass(frozen=True)
+class BatteryCell:
+    """The stated bound's coverage on one parent at one block size and block count.
+
+    Attributes:
+        parent: parent name.
+        xi: the parent's limiting shape of block maxima.
+        block_size: draws per block.
+        blocks: block maxima per certificate.
+        repetitions: certificates.
+        true_quantile: the true `content` quantile of the block maximum.
+        stated: coverage of the stated (`"guarded"`) bound.
+        calibrated: coverage of the calibrated GEV bound alone (regular fits only).
+        order: coverage of the order-statistic bound (absent with too few blocks).
+        rules_used: how often each rule's number was the stated one (`"none"`: no bound).
+        seconds: time the cell took.
+    """
+
+    parent: str
+    xi: float
+    block_size: int
+    blocks: int
+    repetitions: int
+    true_quantile: float
+    stated: RuleCoverage
+    calibrated: RuleCoverage
+    order: RuleCoverage
+    rules_used: dict[str, int]
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        d = dict(self.__dict__)
+        for name in ("stated", "calibrated", "order"):
+            d[name] = getattr(self, name).to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BatteryCell:
+        """Inverse of `to_dict`."""
+        values = dict(d)
+        for name in ("stated", "calibrated", "order"):
+            values[name] = RuleCoverage(**d[name])
+        return cls(**values)
+
+
+def _rule_coverage(rule: str, bounds: Sequence[float | None], truth: float) -> RuleCoverage:
+    present = np.array([b for b in bounds if b is not None], dtype=np.float64)
+    holding = int(np.sum(present >= truth))
+    ci_lo, ci_hi = clopper_pearson(holding, present.size, 0.95)
+    finite = present[np.isfinite(present)]
+    ratio = float(np.median(present / truth)) if finite.size and truth != 0 else math.nan
+    return RuleCoverage(
+        rule=rule,
+        holding=holding,
+        present=int(present.size),
+        absent=len(bounds) - int(present.size),
+        fraction=holding / present.size if present.size else math.nan,
+        ci_low=ci_lo,
+        ci_high=ci_hi,
+        median_ratio=ratio,
+    )
+
+
+def exact_maxima(parent: Parent, *, key: Key, repetitions: int, blocks: int, n: int) -> np.ndarray:
+    """(repetitions, blocks) exact block maxima of `n` draws; repetition r from fold_in(key, r)."""
+    with jax.enable_x64(True):
+        keys = jax.vmap(lambda r: jax.random.fold_in(key, r))(np.arange(repetitions))
+        u = jax.vmap(
+            lambda k: jax.random.uniform(
+                k, (blocks,), dtype=np.float64, minval=np.finfo(np.float64).tiny
+            )
+        )(keys)
+        log_u = np.log(np.asarray(u))
+    return parent.block_maxima(log_u, n)
+
+
+def battery_cell(
+    parent: str,
+    *,
+    key: Key,
+    block_size: int,
+    blocks: int,
+    repetitions: int,
+    content: float = 0.97,
+    confidence: float = 0.97,
+) -> BatteryCell:
+    """The stated bound's coverage on one parent, block size and block count.
+
+    Example:
+        >>> cell = battery_cell(
+        ...     "gev0", key=jax.random.key(0), block_size=10, blocks=50, repetitions=4
+        ... )
+        >>> cell.stated.present + cell.stated.absent
+        4
+    """
+    if parent not in PARENTS:
+        raise ValueError(f"unknown parent {parent!r}; the known parents are {sorted(PARENTS)}")
+    began = time.perf_counter()
+    law = PARENTS[parent]
+    maxima = exact_maxima(law, key=key, repetitions=repetitions, blocks=blocks, n=block_size)
+    truth = law.block_max_quantile(content, block_size)
+    constant = np.ptp(maxima, axis=1) == 0.0
+    stated: list[float | None] = [None] * repetitions
+    rows = np.flatnonzero(~constant)
+    results = guarded_bounds(maxima[rows], content, confidence) if rows.size else []
+    used = {"calibrated": 0, "order": 0, "none": 0}
+    calibrated: list[float | None] = [None] * repetitions
+    order: list[float | None] = [None] * repetitions
+    for row, result in zip(rows.tolist(), results, strict=True):
+        stated[row] = result.bound
+        calibrated[row] = result.calibrated
+        order[row] = result.order
+        used[result.rule or "none"] += 1
+    for row in np.flatnonzero(constant).tolist():
+        # Every maximum at one value (an atom): no GEV; the order statistic is that value.
+        value = float(maxima[row, 0])
+        stated[row] = order[row] = value
+        used["order"] += 1
+    return BatteryCell(
+        parent=parent,
+        xi=law.xi,
+        block_size=block_size,
+        blocks=blocks,
+        repetitions=repetitions,
+        true_quantile=truth,
+        stated=_rule_coverage("guarded", stated, truth),
+        calibrated=_rule_coverage("calibrated", calibrated, truth),
+        order=_rule_coverage("order", order, truth),
+        rules_used=used,
+        seconds=time.perf_counter() - began,
+    )
+
+
+def cell_name(parent: str, block_size: int, blocks: int) -> str:
+    """The battery's name of a cell, e.g. ``"uniform/100x200"`` (block size x blocks)."""
+    return f"{parent}/{block_size}x{blocks}"
+
+
+def run_battery(
+    name: str,
+    *,
+    key: Key,
+    content: float = 0.97,
+    confidence: float = 0.97,
+    done: Mapping[str, BatteryCell] | None = None,
+    on_cell: Callable[[str, BatteryCell], None] | None = None,
+) -> dict[str, BatteryCell]:
+    """Run a coverage battery (`BATTERIES`): the stated bound on every parent and size.
+
+    Cell i uses `fold_in(key, i)` in the battery's order, so a cell's numbers do not depend on
+    which cells ran before. Cells in `done` are kept as they are (resume); `on_cell(name,
+    cell)` is called after each new cell (to save progress).
+    """
+    if name not in BATTERIES:
+        raise ValueError(f"unknown battery {name!r}; expected one of {sorted(BATTERIES)}")
+    parents, sizes, counts, repetitions = BATTERIES[name]
+    cells: dict[str, BatteryCell] = dict(done or {})
+    index = 0
+    for parent in parents:
+        for block_size in sizes:
+            for blocks in counts:
+                label = cell_name(parent, block_size, blocks)
+                if label not in cells:
+                    cell = battery_cell(
+                        parent,
+                        key=jax.random.fold_in(key, index),
+                        block_size=block_size,
+                        blocks=blocks,
+                        repetitions=repetitions,
+                        content=content,
+                        confidence=confidence,
+                    )
+                    cells[label] = cell
+                    if on_cell is not None:
+                        on_cell(label, cell)
+                    logger.info("battery cell %s: coverage %.3f", label, cell.stated.fraction)
+                index += 1
+    return cells

@@ -617,8 +617,6 @@ def _certificates_section(run: _Run) -> str:
 
 
 def _certificate_block(label: str, certificate: Any) -> str:
-    from assay.certify.certificate import RULES
-
     parts = [f'<article class="certificate" id="certificate-{_e(label)}">']
     parts.append(f"<h3>{_e(label)} ({_e(certificate.kind)}, metric {_e(certificate.metric)})</h3>")
     parts.append(f'<p class="statement">{_e(certificate.statement)}</p>')
@@ -641,11 +639,17 @@ def _certificate_block(label: str, certificate: Any) -> str:
             ("ξ", f"{_num(fit.xi)} (se {_num(fit.se_xi)})"),
             ("P(ξ < 0)", certificate.prob_bounded),
         ]
-    for rule in RULES:
-        stated = " (stated)" if rule == "coherent" else ""
-        rows.append((f"bound, {rule} rule{stated}", certificate.bounds.get(rule)))
-    rows.append(("end point bound", certificate.endpoint_bound))
     parts.append(_pairs(rows))
+    bound_rows = [(name, value, meaning) for name, value, meaning in certificate.bound_rows()]
+    parts.append(_table(["bound", "value", "what the number is"], bound_rows))
+    facts: list[tuple[str, Any]] = []
+    if certificate.stated is not None:
+        facts.append(("why this bound is stated", certificate.stated.reason))
+    if certificate.exceedances is not None:
+        units = "pairs" if certificate.kind == "sensitivity" else "runs"
+        facts.append(("runs above the threshold", certificate.exceedances.sentence(units)))
+    if facts:
+        parts.append(_pairs(facts))
     parts.append(_figure(_certificate_png(certificate), f"CDF of the {label} block maxima"))
     parts.append("<h4>Fit diagnostics</h4>")
     if fit is None:

@@ -1,0 +1,415 @@
+"""Bound rules: every way assay turns block maxima into an upper tolerance bound, in one registry.
+
+A bound B of block maxima at (content, confidence) claims: with probability `confidence` over the
+simulations, at least a fraction `content` of blocks have their maximum at or below B. The rules:
+
+- ``"guarded"`` (stated in certificates): the calibrated GEV bound when the GEV fit is regular,
+  never below the order-statistic bound where one exists; the order-statistic bound alone when
+  the fit is irregular; no bound when neither is available. Each certificate says which case
+  applied and why (`StatedBound.reason`).
+- ``"calibrated"``: the one-sided profile-likelihood upper limit of the GEV's `content` quantile,
+  with its critical value calibrated by a parametric bootstrap so that it covers at `confidence`
+  on the fitted model (`calibrated_crit`), instead of the chi-square value that holds only as the
+  number of blocks grows.
+- ``"coherent"``: the same limit at the chi-square critical value (`GEVFit.bound`).
+- ``"paper"``: the paper authors' construction (`GEVFit.bound`).
+- ``"order"``: Wilks' distribution-free order statistic, exact for any continuous parent and
+  conservative with atoms; none when there are too few blocks.
+
+Why the guards: the profile-likelihood limit is exact only asymptotically, and maximum likelihood
+is not regular for xi < -1 (the likelihood is unbounded there; the search stops at -1) nor where
+the observed information is not positive definite. On such fits the GEV bound can be far too
+low (a parent whose density diverges at its end point: 10% coverage at nominal 97%), so it is not
+stated. The order statistic never depends on the model; a GEV bound below it would trust the
+model over a distribution-free guarantee, so the stated bound is never below it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import numpy as np
+import scipy.stats
+
+from assay.certify.batched import BatchFit, fit_gev_batch, profile_excess, quantile_upper_limit
+from assay.certify.gev import gev_quantile, gev_sample, order_statistic_index
+
+__all__ = [
+    "RULES",
+    "STATED_RULE",
+    "StatedBound",
+    "calibrated_crit",
+    "clopper_pearson",
+    "guarded_bounds",
+    "order_bounds",
+    "rule_description",
+]
+
+STATED_RULE = "guarded"
+
+RULES: Mapping[str, str] = {
+    "guarded": (
+        "stated: the calibrated GEV bound for a regular fit, never below the order statistic; "
+        "the order statistic alone for an irregular fit"
+    ),
+    "calibrated": (
+        "GEV profile-likelihood upper limit of the content quantile, critical value calibrated "
+        "by parametric bootstrap to cover at the confidence on the fitted model"
+    ),
+    "coherent": (
+        "GEV profile-likelihood upper limit at the chi-square critical value (asymptotic; "
+        "undercovers with few blocks or xi < -0.5)"
+    ),
+    "paper": (
+        "the paper's rule: end point (xi < 0) or content quantile of the GEV whose parameters "
+        "are each shifted to their confidence level"
+    ),
+    "order": (
+        "Wilks' distribution-free order statistic of the maxima: exact for any continuous "
+        "parent, absent when there are too few blocks"
+    ),
+}
+"""Every bound rule, with one line saying what its number is. `STATED_RULE` is stated."""
+
+_CAL_GRID = np.round(np.arange(-1.0, 2.0001, 0.1), 10)
+"""Shapes at which the critical value is calibrated; between them it is interpolated."""
+_CAL_REPLICATES = 1000
+_REGULAR_XI = -0.5
+"""Below this shape maximum likelihood is not regular (Smith 1985): the order statistic is
+stated where it exists."""
+_CAL_SEED = 20_221_115
+"""The calibration's bootstrap key (fixed: a bound does not depend on any user key)."""
+
+
+def rule_description(rule: str) -> str:
+    """The one-line meaning of `rule`'s number.
+
+    Example:
+        >>> rule_description("order").startswith("Wilks")
+        True
+    """
+    if rule not in RULES:
+        raise ValueError(f"unknown bound rule {rule!r}; expected one of {sorted(RULES)}")
+    return RULES[rule]
+
+
+@functools.cache
+def _grid_crit(index: int, n: int, content: float, confidence: float) -> float:
+    """The calibrated critical value (on the nll scale) at shape `_CAL_GRID[index]`."""
+    xi = float(_CAL_GRID[index])
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(_CAL_SEED), n), index)
+    with jax.enable_x64(True):
+        data = np.asarray(gev_sample(key, 0.0, 1.0, xi, (_CAL_REPLICATES, n)))
+        q_true = float(gev_quantile(content, 0.0, 1.0, xi))
+    fits = fit_gev_batch(data)
+    excess = profile_excess(fits, content, np.full(_CAL_REPLICATES, q_true))
+    q_hat = np.asarray(
+        gev_quantile(content, fits.mu, fits.sigma, fits.xi),
+        dtype=np.float64,
+    )
+    signed = np.sign(q_true - q_hat) * np.sqrt(2.0 * excess)
+    level = float(np.quantile(signed, confidence, method="higher"))
+    return max(level, 0.0) ** 2 / 2.0
+
+
+def calibrated_crit(xi: float, n: int, content: float, confidence: float) -> float:
+    """The profile-likelihood rise at which the GEV bound covers at `confidence`.
+
+    A parametric bootstrap at GEV(0, 1, xi) with `n` maxima (the statistic does not depend on
+    location and scale): for each of 1,000 replicates, the signed root r of twice the rise of
+    the profile at the true `content` quantile; the bound covers exactly when r is at most the
+    critical value, so the critical value is r's `confidence` quantile. Calibrated on a grid
+    of shapes (step 0.1 over [-1, 2], each computed once per process) and interpolated
+    linearly; shapes outside the grid use its end.
+
+    Args:
+        xi: the fitted shape.
+        n: the number of maxima.
+        content: the quantile's probability.
+        confidence: the coverage to reach.
+
+    Returns:
+        The rise on the negative log-likelihood scale (``r**2 / 2``).
+
+    Example:
+        >>> crit = calibrated_crit(0.0, 200, 0.97, 0.97)
+        >>> bool(crit > 0.5 * 1.88**2 * 0.9)
+        True
+    """
+    position = float(np.clip((xi - _CAL_GRID[0]) / 0.1, 0.0, _CAL_GRID.size - 1))
+    low = math.floor(position)
+    high = min(low + 1, _CAL_GRID.size - 1)
+    weight = position - low
+    a = _grid_crit(low, int(n), float(content), float(confidence))
+    if weight == 0.0 or high == low:
+        return a
+    b = _grid_crit(high, int(n), float(content), float(confidence))
+    return (1.0 - weight) * a + weight * b
+
+
+def order_bounds(data: np.ndarray, content: float, confidence: float) -> np.ndarray | None:
+    """Wilks' order-statistic bound of each row of `data`, or None when rows are too short."""
+    k = order_statistic_index(data.shape[-1], content, confidence)
+    if k is None:
+        return None
+    return np.sort(data, axis=-1)[..., k - 1]
+
+
+@dataclass(frozen=True)
+class StatedBound:
+    """The stated bound of one set of maxima and why it is the one stated.
+
+    Attributes:
+        bound: the stated bound (`None` when no rule gives one).
+        rule: the rule whose number is stated: `"calibrated"`, `"order"` or `None`.
+        reason: one sentence, e.g. "order statistic: the GEV fit is irregular, xi at -1".
+        calibrated: the calibrated GEV bound (`None` for an irregular fit).
+        order: the order-statistic bound (`None` with too few blocks).
+        extrapolated: whether the stated number rests on the GEV model beyond what the
+            order statistic reaches (too few blocks for a distribution-free bound).
+        regular: whether the GEV fit is regular.
+        crit: the calibrated critical value used (nll scale), `None` for an irregular fit.
+    """
+
+    bound: float | None
+    rule: str | None
+    reason: str
+    calibrated: float | None
+    order: float | None
+    extrapolated: bool
+    regular: bool
+    crit: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return dict(self.__dict__)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> StatedBound:
+        """Inverse of `to_dict`."""
+
+        def number(value: Any) -> float | None:
+            return None if value is None else float(value)
+
+        return cls(
+            bound=number(data["bound"]),
+            rule=data["rule"],
+            reason=str(data["reason"]),
+            calibrated=number(data["calibrated"]),
+            order=number(data["order"]),
+            extrapolated=bool(data["extrapolated"]),
+            regular=bool(data["regular"]),
+            crit=number(data["crit"]),
+        )
+
+
+def _rows(fits: BatchFit, rows: np.ndarray) -> BatchFit:
+    """The fits of some rows."""
+    return BatchFit(**{name: getattr(fits, name)[rows] for name in fits.__dataclass_fields__})
+
+
+def _irregularity(fits: BatchFit, row: int) -> str:
+    xi = float(fits.xi[row])
+    if xi <= -1.0 + 1e-6:
+        return f"xi at the search limit -1 (xi-hat = {xi:.3g}; the likelihood is unbounded below)"
+    if xi >= 2.0 - 1e-6:
+        return f"xi at the search limit 2 (xi-hat = {xi:.3g})"
+    return "the observed information is not positive definite or the fit did not converge"
+
+
+def guarded_bounds(
+    data: np.ndarray,
+    content: float,
+    confidence: float,
+    *,
+    fits: BatchFit | None = None,
+    crit: Callable[[float, int, float, float], float] = calibrated_crit,
+) -> list[StatedBound]:
+    """The stated (`"guarded"`) bound of each row of `data` (rows: sets of block maxima).
+
+    Args:
+        data: (B, n) block maxima, one certificate's maxima a row.
+        content: the fraction of blocks the bound covers, in (0, 1).
+        confidence: the confidence, in (0, 1).
+        fits: the rows' batched fits when already computed.
+        crit: the critical value function (the calibration; a test may pass another).
+
+    Returns:
+        One `StatedBound` per row.
+
+    Example:
+        >>> from assay.certify.gev import gev_sample
+        >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.2, (1, 200)))
+        >>> stated = guarded_bounds(x, 0.97, 0.97)[0]
+        >>> stated.rule in ("calibrated", "order"), stated.bound >= stated.order
+        (True, True)
+    """
+    data = np.asarray(data, dtype=np.float64)
+    if data.ndim != 2:
+        raise ValueError(f"data must be (B, n), got shape {data.shape}")
+    if not 0.0 < content < 1.0:
+        raise ValueError(f"content must be in (0, 1), got {content!r}")
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    n = data.shape[1]
+    fits = fit_gev_batch(data) if fits is None else fits
+    orders = order_bounds(data, content, confidence)
+    # The GEV limit is computed only where it can be stated: a regular fit with xi-hat above
+    # -1/2, or with too few blocks for the order statistic.
+    needed = fits.regular & ((fits.xi > _REGULAR_XI) | (orders is None))
+    crits = np.array(
+        [
+            crit(float(xi), n, content, confidence) if wanted else 0.0
+            for xi, wanted in zip(fits.xi, needed, strict=True)
+        ]
+    )
+    limits = np.full(data.shape[0], math.nan)
+    if needed.any():
+        rows = np.flatnonzero(needed)
+        limits[rows] = quantile_upper_limit(_rows(fits, rows), content, crits[rows])
+    return [
+        _stated(
+            order=None if orders is None else float(orders[row]),
+            gev=float(limits[row]),
+            crit=float(crits[row]),
+            xi=float(fits.xi[row]),
+            regular=bool(fits.regular[row]),
+            why=_irregularity(fits, row),
+            n=n,
+            needed=_blocks_needed(content, confidence),
+        )
+        for row in range(data.shape[0])
+    ]
+
+
+def _stated(
+    *,
+    order: float | None,
+    gev: float,
+    crit: float,
+    xi: float,
+    regular: bool,
+    why: str,
+    n: int,
+    needed: int,
+) -> StatedBound:
+    """Which number one certificate states, and why (see the module docstring)."""
+    too_few = (
+        f"{n} blocks are too few for a distribution-free bound at this content and "
+        f"confidence (need {needed})"
+    )
+    if not regular:
+        if order is None:
+            return StatedBound(
+                None,
+                None,
+                f"no bound: the GEV fit is irregular ({why}) and {too_few}",
+                None,
+                None,
+                True,
+                False,
+                None,
+            )
+        return StatedBound(
+            order,
+            "order",
+            f"order statistic: the GEV fit is irregular ({why})",
+            None,
+            order,
+            False,
+            False,
+            None,
+        )
+    if xi <= _REGULAR_XI:
+        if order is not None:
+            return StatedBound(
+                order,
+                "order",
+                f"order statistic: xi-hat = {xi:.3g} <= {_REGULAR_XI}, where maximum likelihood "
+                "is not regular (Smith 1985), so no GEV bound is computed",
+                None,
+                order,
+                False,
+                True,
+                None,
+            )
+        return StatedBound(
+            gev,
+            "calibrated",
+            f"calibrated GEV bound, a model extrapolation: {too_few}, and xi-hat = {xi:.3g} "
+            f"<= {_REGULAR_XI}, where maximum likelihood is not regular",
+            gev,
+            None,
+            True,
+            True,
+            crit,
+        )
+    if order is None:
+        return StatedBound(
+            gev,
+            "calibrated",
+            f"calibrated GEV bound, a model extrapolation: {too_few}",
+            gev,
+            None,
+            True,
+            True,
+            crit,
+        )
+    if gev >= order:
+        return StatedBound(
+            gev,
+            "calibrated",
+            "calibrated GEV bound (the fit is regular; at or above the order statistic)",
+            gev,
+            order,
+            False,
+            True,
+            crit,
+        )
+    return StatedBound(
+        order,
+        "order",
+        "order statistic: the calibrated GEV bound is below it, and a model bound is never "
+        "stated below the distribution-free one (a guard against a GEV that does not yet fit "
+        "small blocks)",
+        gev,
+        order,
+        False,
+        True,
+        crit,
+    )
+
+
+def clopper_pearson(count: int, trials: int, level: float) -> tuple[float, float]:
+    """The exact two-sided `level` Clopper-Pearson interval of a binomial probability.
+
+    Example:
+        >>> low, high = clopper_pearson(0, 1000, 0.95)
+        >>> low, round(high, 5)
+        (0.0, 0.00368)
+    """
+    if trials <= 0:
+        return math.nan, math.nan
+    alpha = (1.0 - level) / 2.0
+    low = 0.0 if count == 0 else float(scipy.stats.beta.ppf(alpha, count, trials - count + 1))
+    high = (
+        1.0
+        if count == trials
+        else float(scipy.stats.beta.ppf(1 - alpha, count + 1, trials - count))
+    )
+    return low, high
+
+
+@functools.cache
+def _blocks_needed(content: float, confidence: float) -> int:
+    """The fewest blocks for which the order-statistic bound exists (the maximum suffices)."""
+    return math.ceil(math.log(1.0 - confidence) / math.log(content))
+
+
+def _chi2_crit(confidence: float) -> float:
+    return float(scipy.stats.chi2.ppf(2.0 * confidence - 1.0, 1)) / 2.0

@@ -1,0 +1,110 @@
+"""The stated bound: calibration, the guards, and each case's reason."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+import scipy.stats
+
+from assay.certify import rules
+from assay.certify.gev import gev_sample
+from assay.certify.rules import (
+    RULES,
+    STATED_RULE,
+    calibrated_crit,
+    clopper_pearson,
+    guarded_bounds,
+    rule_description,
+)
+
+
+def test_every_rule_says_what_its_number_is():
+    assert STATED_RULE in RULES
+    assert set(RULES) == {"guarded", "calibrated", "coherent", "paper", "order"}
+    assert all(len(rule_description(rule)) > 30 for rule in RULES)
+    with pytest.raises(ValueError, match="unknown bound rule 'magic'"):
+        rule_description("magic")
+
+
+def test_calibration_tends_to_the_chi_square_value_with_many_maxima():
+    # With 1,000 maxima of a Gumbel the signed root is nearly N(0, 1): its 97% quantile is
+    # z = 1.881. The bootstrap's quantile of 1,000 replicates has a standard error of about
+    # sqrt(0.97 * 0.03 / 1000) / phi(z) = 0.08, and the remaining finite-sample skew is a few
+    # hundredths, so the calibrated root must lie within 0.25 of z.
+    root = math.sqrt(2 * calibrated_crit(0.0, 1000, 0.97, 0.97))
+    assert abs(root - scipy.stats.norm.ppf(0.97)) < 0.25
+    # Deterministic (a fixed internal bootstrap key) and cached.
+    assert calibrated_crit(0.0, 1000, 0.97, 0.97) == calibrated_crit(0.0, 1000, 0.97, 0.97)
+
+
+def test_calibration_interpolates_between_grid_shapes():
+    low = calibrated_crit(0.1, 100, 0.97, 0.97)
+    high = calibrated_crit(0.2, 100, 0.97, 0.97)
+    assert calibrated_crit(0.15, 100, 0.97, 0.97) == pytest.approx((low + high) / 2, rel=1e-12)
+    # Beyond the grid the end is used.
+    assert calibrated_crit(5.0, 100, 0.97, 0.97) == calibrated_crit(2.0, 100, 0.97, 0.97)
+
+
+def fixed_crit(xi, n, content, confidence):
+    return float(scipy.stats.chi2.ppf(2 * confidence - 1, 1)) / 2
+
+
+def test_a_regular_fit_states_the_gev_bound_never_below_the_order_statistic():
+    data = np.asarray(gev_sample(jax.random.key(3), 0.0, 1.0, 0.1, (6, 200)))
+    for stated in guarded_bounds(data, 0.97, 0.97, crit=fixed_crit):
+        assert stated.regular and stated.order is not None
+        assert stated.bound == max(stated.calibrated, stated.order)
+        assert stated.rule == ("calibrated" if stated.calibrated >= stated.order else "order")
+        assert not stated.extrapolated
+
+
+def test_few_blocks_make_the_gev_bound_an_extrapolation():
+    data = np.asarray(gev_sample(jax.random.key(3), 0.0, 1.0, 0.1, (2, 100)))
+    for stated in guarded_bounds(data, 0.97, 0.97, crit=fixed_crit):
+        assert stated.order is None and stated.extrapolated
+        assert stated.bound == stated.calibrated
+        assert "model extrapolation" in stated.reason and "need 116" in stated.reason
+
+
+def test_an_irregular_fit_states_the_order_statistic_or_nothing():
+    u = np.random.default_rng(1).uniform(size=(2, 200))
+    diverging = 1.0 - u**2  # density diverges at the end point 1: xi = -2
+    for stated in guarded_bounds(diverging, 0.97, 0.97, crit=fixed_crit):
+        assert stated.rule == "order" and not stated.regular
+        assert "xi at the search limit -1" in stated.reason
+    rows = guarded_bounds(diverging, 0.97, 0.97, crit=fixed_crit)
+    np.testing.assert_array_equal([r.bound for r in rows], np.sort(diverging, axis=1)[:, 198])
+    (few,) = guarded_bounds(diverging[:1, :100], 0.97, 0.97, crit=fixed_crit)
+    assert few.bound is None and few.rule is None
+    assert few.reason.startswith("no bound: the GEV fit is irregular")
+
+
+def test_a_shape_below_minus_one_half_states_the_order_statistic():
+    # Maxima of F(x) = 1 - (1 - x)^2 over 100 draws: xi-hat near -1/2 to -1, inside the range.
+    u = np.random.default_rng(2).uniform(size=(8, 200))
+    data = 1.0 - (1.0 - u ** (1 / 100)) ** 0.5
+    stated = guarded_bounds(data, 0.97, 0.97, crit=fixed_crit)
+    shaped = [s for s in stated if s.regular and "Smith 1985" in s.reason]
+    assert shaped, [s.reason for s in stated]
+    assert all(s.rule == "order" and s.bound == s.order for s in shaped)
+
+
+def test_clopper_pearson_matches_scipy():
+    for k, n in ((0, 50), (3, 1000), (50, 50), (17, 400)):
+        ci = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=0.97, method="exact")
+        low, high = clopper_pearson(k, n, 0.97)
+        assert low == pytest.approx(ci.low, abs=1e-12)
+        assert high == pytest.approx(ci.high, rel=1e-9)
+    assert all(math.isnan(v) for v in clopper_pearson(0, 0, 0.95))
+
+
+def test_bad_arguments():
+    data = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, 0.0, (1, 50)))
+    with pytest.raises(ValueError, match=r"\(B, n\)"):
+        guarded_bounds(data[0], 0.97, 0.97)
+    with pytest.raises(ValueError, match="content"):
+        guarded_bounds(data, 1.0, 0.97)
+    with pytest.raises(ValueError, match="confidence"):
+        guarded_bounds(data, 0.97, 0.0)
+    assert rules._blocks_needed(0.97, 0.97) == 116
