@@ -439,3 +439,31 @@ def test_fit_gev_fits_with_the_fit_key_of_a_run(tmp_path, capsys, monkeypatch):
     assert main(["fit-gev", str(path), "--seed", "3", "--json"]) == 0
     expected = jax.random.key_data(_keys.fit_key(3))
     assert (jax.random.key_data(seen[0]) == expected).all()
+
+
+def test_certify_counts_the_runs_above_a_given_threshold(tmp_path, capsys):
+    out = tmp_path / "certify"
+    code = main(
+        [
+            "certify",
+            "toy",
+            "--blocks",
+            "20",
+            "--block-size",
+            "20",
+            "--holdout",
+            "0",
+            "--threshold",
+            "1.5",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    saved = json.loads((out / "certificate-worst-case.json").read_text())
+    assert saved["exceedances"]["threshold"] == 1.5
+    assert saved["exceedances"]["samples"] == 400
+    assert "runs above threshold" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["certify", "toy", "--threshold", "high", "--out", str(tmp_path / "x")])

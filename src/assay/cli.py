@@ -200,6 +200,7 @@ _RUN_SETTINGS = (
     "holdout",
     "precision",
     "fit",
+    "threshold",
 )
 """The `RunConfig` fields that `run` and `ablate` take as options. Their parsers default them to
 None, so that a setting given on the command line is told apart from one left out: left out, it
@@ -317,6 +318,7 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         blocks=args.blocks,
         block_size=args.block_size,
         holdout=args.holdout,
+        threshold=args.threshold,
         precision=args.precision,
         fit=args.method,
         content=args.level,
@@ -358,6 +360,7 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         confidence=args.level,
         store=out / f"maxima-{kind}.npz",
         fit_key=_keys.fit_key(args.seed),
+        threshold=args.threshold,
     )
     try:
         if kind == "sensitivity":
@@ -801,6 +804,12 @@ def _add_optimize_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        help="count the runs above this value among all simulations, with a Clopper-Pearson "
+        "interval (default: the stated bound)",
+    )
     parser.add_argument("--blocks", type=int, default=1000, help="block maxima to fit (1000)")
     parser.add_argument("--block-size", type=int, default=1000, help="runs per block (1000)")
     parser.add_argument("--holdout", type=int, default=200, help="held-out blocks (200)")

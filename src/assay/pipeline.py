@@ -137,6 +137,10 @@ _SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "fit": (lambda v: v in ("mle", "bayes"), '"mle" (maximum likelihood) or "bayes" (NUTS)'),
     "content": (_level, "a number in (0, 1), e.g. 0.97"),
     "confidence": (_level, "a number in (0, 1), e.g. 0.97"),
+    "threshold": (
+        lambda v: v is None or _number(v),
+        "a finite number (left out: the stated bound)",
+    ),
 }
 
 
@@ -258,6 +262,8 @@ class RunConfig:
         fit: "mle" or "bayes".
         content: fraction of blocks the bound covers.
         confidence: confidence of the bound.
+        threshold: the worst-case certificates count the runs above it (None: above their
+            stated bound).
     """
 
     case: str = "agv"
@@ -276,6 +282,7 @@ class RunConfig:
     fit: str = "mle"
     content: float = 0.97
     confidence: float = 0.97
+    threshold: float | None = None
 
     def __post_init__(self) -> None:
         check_settings(
@@ -440,6 +447,7 @@ def run(
             key=_keys.certification_key(config.seed),
             store=out / f"maxima-{label}.npz",
             progress=_stage_progress(progress, f"certify {label}"),
+            threshold=config.threshold,
             **common,
         )
         certificates[label].save(out / f"certificate-{label}.json")
