@@ -86,9 +86,10 @@ def test_the_battery_can_fail_a_rule_it_should():
         key=jax.random.key(11),
         block_size=100,
         blocks=200,
-        repetitions=40,
+        repetitions=20,
         rules=("coherent",),
     )
+    # Its coverage there is about 0.1: 10 or more of 20 holding has probability below 1e-5.
     assert result.rules["coherent"].fraction < 0.5
 
 

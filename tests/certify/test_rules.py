@@ -21,7 +21,7 @@ from assay.certify.rules import (
 
 def test_every_rule_says_what_its_number_is():
     assert STATED_RULE in RULES
-    assert set(RULES) == {"guarded", "calibrated", "coherent", "paper", "order"}
+    assert set(RULES) == {"guarded", "calibrated", "coherent", "paper", "order", "pot"}
     assert all(len(rule_description(rule)) > 30 for rule in RULES)
     with pytest.raises(ValueError, match="unknown bound rule 'magic'"):
         rule_description("magic")

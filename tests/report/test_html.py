@@ -60,7 +60,13 @@ def test_report_is_one_file_with_every_section(run_dir, report):
     # self-contained: every image is embedded, nothing is fetched
     sources = re.findall(r'<img src="([^"]*)"', text)
     pictures = sorted((run_dir / "figures").glob("*.png"))
-    assert len(sources) == 1 + len(pictures) + 2  # history, the case's figures, two certificates
+    # history, the case's figures, and per certificate its CDF, the GEV diagnostics and the
+    # threshold model's two figures (when it was fitted)
+    per_certificate = 0
+    for path in run_dir.glob("certificate-*.json"):
+        checks = json.loads(path.read_text())["diagnostics"]
+        per_certificate += 1 + ("error" not in checks["gev"]) + 2 * ("error" not in checks["pot"])
+    assert len(sources) == 1 + len(pictures) + per_certificate
     assert all(source.startswith("data:image/png;base64,") for source in sources)
     assert not re.search(r'(src|href)="(https?:|file:|//)', text)
 

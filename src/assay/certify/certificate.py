@@ -60,6 +60,8 @@ _FIT_STREAM = 2**32 - 1
 indices stay below 2**31, so it never equals a block's key."""
 
 _KS_ALPHA = 0.05
+_DIAGNOSTICS_STREAM = 2**32 - 2
+"""`fold_in(key, _DIAGNOSTICS_STREAM)` draws the diagnostics' simulations (no block's key)."""
 _FORMAT = "assay-certificate-2"
 """Version 2 added `stated`, `exceedances` and `diagnostics`; version 1 files still load."""
 
@@ -494,6 +496,7 @@ def _statement(
     endpoint_bound: float | None,
     soundness: Soundness | None,
     exceedances: Exceedances | None,
+    warnings: Sequence[str] = (),
 ) -> str:
     units = "random pairs of runs" if kind == "sensitivity" else "runs"
     if kind == "sensitivity":
@@ -566,10 +569,65 @@ def _statement(
             notes.append(f"held-out KS tests on {holdout:,} blocks find the fit conservative")
         else:
             notes.append(f"the fit passes KS tests on {holdout:,} held-out blocks")
+    notes += list(warnings)
     return f"{claim} ({'; '.join(notes)})."
 
 
 # --- the shared pipeline ------------------------------------------------------------------------
+
+
+def _fit_checks(
+    sample: BlockMaxima,
+    fit: GEVFit,
+    holdout_maxima: np.ndarray,
+    *,
+    key: jax.Array,
+    blocks: int,
+    content: float,
+    confidence: float,
+) -> tuple[dict[str, Any], dict[str, float | None], list[str]]:
+    """The fit's diagnostics (JSON data), the threshold model's bound, and warnings to state.
+
+    The GEV diagnostics and the Anderson-Darling test use a maximum-likelihood fit (refitted
+    when the certificate's fit is Bayesian); the threshold model fits the fitted blocks' kept
+    values (`BlockMaxima.top`), the same simulations as the block maxima.
+    """
+    from assay.certify.diagnostics import anderson_darling, block_size_stability, gev_diagnostics
+    from assay.certify.pot import fit_pot
+
+    mle = fit if fit.method == "mle" else fit_gev(fit.data, "mle")
+    stream = jax.random.fold_in(key, _DIAGNOSTICS_STREAM)
+    checks: dict[str, Any] = {}
+    warnings: list[str] = []
+    try:
+        diagnostics = gev_diagnostics(
+            mle, key=jax.random.fold_in(stream, 0), content=content, confidence=confidence
+        )
+        checks["gev"] = diagnostics.to_dict()
+        warnings += diagnostics.warnings
+    except ValueError as error:
+        checks["gev"] = {"error": str(error)}
+    if holdout_maxima.size:
+        test = anderson_darling(mle, holdout_maxima, key=jax.random.fold_in(stream, 1))
+        checks["anderson_darling"] = test.to_dict()
+        if test.rejected:
+            warnings.append(
+                f"WARNING: an Anderson-Darling test on {holdout_maxima.size:,} held-out blocks "
+                "rejects the fitted GEV (it weighs the tail the bound lives in)"
+            )
+    if blocks >= 20:
+        stability = block_size_stability(fit.data, content=content, confidence=confidence)
+        checks["block_size_stability"] = stability.to_dict()
+        warnings += [f"WARNING: {warning}" for warning in stability.warnings]
+    pot_bound: float | None = None
+    try:
+        pot = fit_pot(sample.top[:blocks], block_size=sample.block_size, confidence=confidence)
+        result = pot.bound(content, confidence)
+        checks["pot"] = {"fit": pot.to_dict(), "bound": result.to_dict()}
+        pot_bound = result.value if result.regular else None
+    except ValueError as error:
+        checks["pot"] = {"error": str(error)}
+    return checks, {"pot": pot_bound}, warnings
 
 
 def _constant_maxima(maxima: np.ndarray, content: float, confidence: float) -> StatedBound:
@@ -624,6 +682,8 @@ def _certificate(
     prob_bounded: float | None = None
     endpoint_bound: float | None = None
     stated: StatedBound | None = None
+    checks: dict[str, Any] = {}
+    check_warnings: list[str] = []
     if sample.total_failures:
         bounds: dict[str, float | None] = dict.fromkeys(RULES, math.inf)
         bound: float | None = math.inf
@@ -651,6 +711,16 @@ def _certificate(
             "order": stated.order,
         }
         bound = stated.bound
+        checks, extra, check_warnings = _fit_checks(
+            sample,
+            fit,
+            holdout_maxima,
+            key=key,
+            blocks=blocks,
+            content=content,
+            confidence=confidence,
+        )
+        bounds.update(extra)
         prob_bounded = float(fit.prob_bounded())
         if prob_bounded >= confidence:
             endpoint_bound = float(fit.endpoint_bound(confidence))
@@ -681,6 +751,7 @@ def _certificate(
         endpoint_bound=endpoint_bound,
         soundness=soundness,
         exceedances=exceedances,
+        warnings=check_warnings,
     )
     provenance = {
         "design_hash": sample.design_hash,
@@ -732,6 +803,7 @@ def _certificate(
         provenance=provenance,
         stated=stated,
         exceedances=exceedances,
+        diagnostics=checks,
     )
 
 

@@ -73,6 +73,10 @@ RULES: Mapping[str, str] = {
         "Wilks' distribution-free order statistic of the maxima: exact for any continuous "
         "parent, absent when there are too few blocks"
     ),
+    "pot": (
+        "peaks over threshold: a generalized Pareto fit of every run above an automatic "
+        "threshold, profile-likelihood bound on the same block-maximum quantile (not stated)"
+    ),
 }
 """Every bound rule, with one line saying what its number is. `STATED_RULE` is stated."""
 

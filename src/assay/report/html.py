@@ -665,6 +665,7 @@ def _certificate_block(label: str, certificate: Any) -> str:
             parts.append("<p>The fit raised no warnings.</p>")
         if fit.diagnostics:
             parts.append(_pairs(sorted(fit.diagnostics.items())))
+        parts.extend(_checks(certificate))
     parts.append("<h4>Soundness on held-out blocks</h4>")
     soundness = certificate.soundness
     if soundness is None:
@@ -696,6 +697,62 @@ def _certificate_block(label: str, certificate: Any) -> str:
         )
     parts.append("</article>")
     return "\n".join(parts)
+
+
+def _checks(certificate: Any) -> list[str]:
+    """The GEV diagnostic plots, the Anderson-Darling and block-size checks, and the
+    threshold model, from the certificate's `diagnostics` data."""
+    from assay.certify.diagnostics import ADTest, GEVDiagnostics, Stability
+    from assay.certify.pot import POTFit
+    from assay.report.diagnostic_figures import plot_diagnostics
+    from assay.report.pot_figures import plot_pot_tail, plot_threshold_stability
+
+    checks = certificate.diagnostics or {}
+    parts = []
+    gev = checks.get("gev")
+    if gev and "error" not in gev:
+        diagnostics = GEVDiagnostics.from_dict(gev)
+        parts.append(
+            _figure(
+                _figure_png(plot_diagnostics(diagnostics)),
+                "GEV diagnostics: probability, quantile and return-level plots with simulated "
+                f"{_num(100 * diagnostics.band)}% bands, and the profile likelihood of the bound",
+            )
+        )
+    rows: list[tuple[str, Any]] = []
+    if "anderson_darling" in checks:
+        test = ADTest.from_dict(checks["anderson_darling"])
+        rows.append(("Anderson-Darling on held-out blocks", test.conclusion))
+    if "block_size_stability" in checks:
+        stability = Stability.from_dict(checks["block_size_stability"])
+        rows.append(
+            (
+                "block-size stability (pairs of blocks merged)",
+                "stable" if stability.stable else " ".join(stability.warnings),
+            )
+        )
+    pot = checks.get("pot")
+    if pot and "error" not in pot:
+        fit = POTFit.from_dict(pot["fit"])
+        bound = pot["bound"]
+        rows.append(
+            (
+                "threshold model",
+                f"{fit.exceedances:,} runs above u = {_num(fit.threshold)}; GPD ξ = "
+                f"{_num(fit.xi)}; bound {_num(bound['value'])} ({bound['method']})",
+            )
+        )
+        parts.append(
+            '<div class="gallery">'
+            + _figure(_figure_png(plot_threshold_stability(fit)), "threshold stability")
+            + _figure(_figure_png(plot_pot_tail(fit)), "exceedances against the fitted GPD")
+            + "</div>"
+        )
+    elif pot:
+        rows.append(("threshold model", pot["error"]))
+    if rows:
+        parts.insert(0, _pairs(rows))
+    return parts
 
 
 def _certificate_png(certificate: Any) -> bytes:
