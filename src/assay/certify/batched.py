@@ -34,9 +34,9 @@ from assay.certify.gev import _XI_BOUNDS, _expm1_over, gev_logpdf
 __all__ = ["BatchFit", "fit_gev_batch", "quantile_upper_limit"]
 
 _MLE_STEPS = 100
-_PROFILE_STEPS = 30
+_PROFILE_STEPS = 60
 _BRACKET_STEPS = 40
-_REFINEMENTS = 20
+_REFINEMENTS = 40
 _GRAD_TOL = 1e-5
 """A fit counts as converged when its largest gradient entry (standardized data, summed
 log-likelihood) is below this, or it is pinned at a search limit of xi."""
@@ -329,9 +329,9 @@ def _upper_root(theta: Array, nll_min: Array, crit: Array, gp: Array, z: Array, 
     g_hi = _profile_at(hi, phi_lo, gp, z, w)[0] - nll_min - crit  # type: ignore[arg-type]
 
     def refining(state: tuple[Any, ...]) -> Array:
-        k, lo, g_lo, hi, g_hi, _, _ = state
+        k, lo, _, hi, _, _, _ = state
         wide = hi - lo > 1e-10 * (1.0 + jnp.abs(hi))
-        return (k < _REFINEMENTS) & wide & (jnp.minimum(-g_lo, g_hi) > 1e-11)
+        return (k < _REFINEMENTS) & wide
 
     def refine(state: tuple[Any, ...]) -> tuple[Any, ...]:
         k, lo, g_lo, hi, g_hi, phi_lo, side = state

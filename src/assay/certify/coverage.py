@@ -294,15 +294,8 @@ def coverage_study(
     if method not in ("mle", "bayes"):
         raise ValueError(f"method must be 'mle' or 'bayes', got {method!r}")
 
-    with jax.enable_x64(True):
-        keys = jax.vmap(lambda r: jax.random.fold_in(key, r))(np.arange(repetitions))
-        u = jax.vmap(
-            lambda k: jax.random.uniform(
-                k, (blocks,), dtype=np.float64, minval=np.finfo(np.float64).tiny
-            )
-        )(keys)
-        log_u = np.log(np.asarray(u))
-    maxima = parent.block_maxima(log_u, block_size)
+    keys = _repetition_keys(key, repetitions)
+    maxima = exact_maxima(parent, key=key, repetitions=repetitions, blocks=blocks, n=block_size)
     q_true = parent.block_max_quantile(content, block_size)
 
     key_data = np.asarray(jax.random.key_data(keys))
@@ -431,10 +424,14 @@ def _rule_coverage(rule: str, bounds: Sequence[float | None], truth: float) -> R
     )
 
 
+def _repetition_keys(key: Key, repetitions: int) -> jax.Array:
+    return jax.vmap(lambda r: jax.random.fold_in(key, r))(np.arange(repetitions))
+
+
 def exact_maxima(parent: Parent, *, key: Key, repetitions: int, blocks: int, n: int) -> np.ndarray:
     """(repetitions, blocks) exact block maxima of `n` draws; repetition r from fold_in(key, r)."""
+    keys = _repetition_keys(key, repetitions)
     with jax.enable_x64(True):
-        keys = jax.vmap(lambda r: jax.random.fold_in(key, r))(np.arange(repetitions))
         u = jax.vmap(
             lambda k: jax.random.uniform(
                 k, (blocks,), dtype=np.float64, minval=np.finfo(np.float64).tiny
