@@ -517,7 +517,7 @@ def _statement(
     if bound is None or math.isnan(bound):
         return (
             f"No bound is certified for the largest {what} in blocks of {block_size:,} {units}: "
-            f"{stated.reason}."
+            f"{stated.reason.removeprefix('no bound: ')}."
         )
     head = (
         f"With {_percent(confidence)} confidence, at least {_percent(content)} of blocks of "
