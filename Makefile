@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean browser
+.PHONY: demo test lint bench results clean browser
 
 # The report's browser test renders report.html in Debian's headless Chromium.
 browser:
@@ -34,6 +34,11 @@ test: lint browser
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+# Re-runs the commands behind every results table of README.md and docs/*.md (each table's runs
+# in runs/results/TABLE/, reused while the commit is the same) and rewrites the tables.
+results: $(STAMP)
+	$(BIN)/python -m benchmarks.results
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

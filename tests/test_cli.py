@@ -467,3 +467,270 @@ def test_certify_counts_the_runs_above_a_given_threshold(tmp_path, capsys):
     assert "runs above threshold" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["certify", "toy", "--threshold", "high", "--out", str(tmp_path / "x")])
+
+
+# --- one rule for the certified metric ----------------------------------------------------------
+
+METRIC_PROBLEM = """
+import jax.numpy as jnp
+import numpyro.distributions as dist
+import assay
+
+CERTIFY_METRIC = {metric!r}
+
+def make():
+    return assay.DesignProblem(
+        jnp.array([0.5]),
+        exogenous={{"target": dist.Normal(1.0, 0.1)}},
+        simulate=lambda theta, phi: theta[0] - phi["target"],
+        cost=lambda error: error**2,
+        metrics={{"miss": lambda error: jnp.abs(error)}},
+    )
+"""
+
+TINY = ["--blocks", "20", "--block-size", "10", "--holdout", "0", "--quiet"]
+
+
+def metric_problem(tmp_path, metric="miss"):
+    path = tmp_path / "metric_problem.py"
+    path.write_text(METRIC_PROBLEM.format(metric=metric))
+    return f"{path}:make"
+
+
+@pytest.mark.parametrize("command", ["certify", "sensitivity"])
+def test_certify_and_sensitivity_certify_the_case_s_metric_unless_told(capsys, tmp_path, command):
+    spec = metric_problem(tmp_path)
+    kind = "worst-case" if command == "certify" else "sensitivity"
+    for given, expected in [([], "miss"), (["--metric", "cost"], "cost")]:
+        out = tmp_path / f"out-{expected}"
+        status, _, err = run(capsys, command, spec, *given, *TINY, "--out", str(out))
+        assert status == 0, err
+        assert json.loads((out / f"certificate-{kind}.json").read_text())["metric"] == expected
+
+
+def test_run_and_certify_agree_on_the_metric(tmp_path):
+    from assay.pipeline import RunConfig
+
+    spec = metric_problem(tmp_path)
+    assert RunConfig(case=spec).certified_metric() == "miss"
+    assert RunConfig(case=spec, metric="cost").certified_metric() == "cost"
+
+
+@pytest.mark.parametrize("command", ["run", "certify", "sensitivity"])
+def test_a_case_metric_the_problem_lacks_is_refused_before_any_work(
+    capsys, tmp_path, no_work, command
+):
+    spec = metric_problem(tmp_path, metric="speed")
+    out = tmp_path / "out"
+    refused(capsys, [command, spec, "--out", str(out)], "sets CERTIFY_METRIC = 'speed'")
+    assert not out.exists()
+
+
+def test_every_command_says_the_same_about_the_metric():
+    from assay.cli import build_parser
+
+    commands = build_parser()._subparsers._group_actions[0].choices
+    helps = {
+        name: action.help
+        for name, command in commands.items()
+        for action in command._actions
+        if "--metric" in action.option_strings
+    }
+    assert sorted(helps) == ["ablate", "certify", "run", "sensitivity"]
+    assert len(set(helps.values())) == 1 and "CERTIFY_METRIC, else cost" in helps["run"]
+
+
+def test_every_option_has_help_text():
+    from assay.cli import build_parser
+
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    missing = [
+        f"{name} {action.dest}"
+        for name, command in [("assay", parser), *commands.items()]
+        for action in command._actions
+        if not action.help
+    ]
+    assert missing == []
+
+
+def test_executors_come_with_import_assay():
+    completed = subprocess.run(
+        [sys.executable, "-c", "import assay; print(assay.executors.RayExecutor.__name__)"],
+        capture_output=True,
+        text=True,
+    )
+    assert completed.returncode == 0, completed.stderr
+    assert completed.stdout.strip() == "RayExecutor"
+
+
+# --- the optimized design, by names -------------------------------------------------------------
+
+BOUNDED_PROBLEM = """
+import jax.numpy as jnp
+import numpyro.distributions as dist
+import assay
+
+def make():
+    return assay.DesignProblem(
+        {"gains": jnp.array([0.0, 0.0])},
+        exogenous={"target": dist.Normal(jnp.array([3.0, 0.5]), 0.1).to_event(1)},
+        simulate=lambda theta, phi: theta["gains"] - phi["target"],
+        cost=lambda error: jnp.sum(error**2),
+        lower={"gains": jnp.array([-1.0, -1.0])},
+        upper={"gains": jnp.array([1.0, 1.0])},
+    )
+"""
+
+
+def test_optimize_prints_the_design_by_names_and_flags_a_bound(capsys, tmp_path):
+    path = tmp_path / "bounded.py"
+    path.write_text(BOUNDED_PROBLEM)
+    out = tmp_path / "run"
+    status, printed, _ = run(capsys, "--quiet", "optimize", f"{path}:make", "--out", str(out))
+    assert status == 0
+    rows = {line.split()[0]: line.split() for line in printed.splitlines() if "gains[" in line}
+    # gains[0] wants 3 but stops at its upper bound 1; gains[1] reaches 0.5 inside the box
+    assert rows["gains[0]"][1:] == ["0", "1", "-1", "1", "upper"]
+    assert float(rows["gains[1]"][2]) == pytest.approx(0.5, abs=0.02)
+    assert len(rows["gains[1]"]) == 5  # no bound flagged
+    assert "at a bound: gains[0] (upper); the optimum may lie beyond" in printed
+
+
+def test_at_bounds_tolerance_is_relative_to_the_box(tmp_path):
+    import jax.numpy as jnp
+    import numpyro.distributions as dist
+
+    import assay
+    from assay.progress import AT_BOUND_TOLERANCE, at_bounds
+
+    problem = assay.DesignProblem(
+        jnp.array([1.0, 1.0, 200.0]),
+        exogenous={"a": dist.Normal(0.0, 1.0)},
+        simulate=lambda theta, phi: theta * phi["a"],
+        cost=lambda trace: jnp.sum(trace**2),
+        lower=jnp.array([0.0, 0.0, 100.0]),
+        upper=jnp.array([1000.0, jnp.inf, jnp.inf]),
+    )
+    inside = 2 * AT_BOUND_TOLERANCE
+    design = jnp.array([1000.0 * inside / 4, inside, 100.0 * (1 + inside)])
+    # entry 0: within 1e-6 of a box 1000 wide; entries 1 and 2 (open above): of max(1, |bound|)
+    assert at_bounds(problem, design) == ["lower", "", ""]
+    near = jnp.array([999.9995, 0.5e-6, 100.00005])
+    assert at_bounds(problem, near) == ["upper", "lower", "lower"]
+
+
+# --- default folders and files left behind -------------------------------------------------------
+
+
+def test_certify_default_folders_differ_between_designs(capsys, tmp_path, monkeypatch):
+    import jax.numpy as jnp
+
+    from assay.cases import load_problem
+    from assay.runs import save_design
+
+    monkeypatch.chdir(tmp_path)
+    problem = load_problem("toy")
+    save_design(tmp_path / "design.json", problem, jnp.array([2.0]), "toy", {})
+    assert run(capsys, "certify", "toy", *TINY)[0] == 0
+    assert run(capsys, "certify", "toy", "--design", "design.json", *TINY)[0] == 0
+    folders = sorted((tmp_path / "runs").iterdir())
+    assert len(folders) == 2 and all(f.name.startswith("certify-toy-") for f in folders)
+    hashes = {
+        json.loads((f / "certificate-worst-case.json").read_text())["provenance"]["design_hash"]
+        for f in folders
+    }
+    assert len(hashes) == 2
+    # the same command again finds its own folder (and its blocks)
+    status, printed, _ = run(capsys, "certify", "toy", "--design", "design.json", *TINY)
+    assert status == 0 and len(list((tmp_path / "runs").iterdir())) == 2
+    assert any(str(f.relative_to(tmp_path)) in printed for f in folders)
+
+
+# --- sensitivity over names of different scales -------------------------------------------------
+
+SCALES_PROBLEM = """
+import jax.numpy as jnp
+import numpyro.distributions as dist
+import assay
+
+def make():
+    return assay.DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"mass": dist.Uniform(0.9, 1.1), "push": dist.Normal(0.0, 5.0)},
+        simulate=lambda theta, phi: theta[0] * phi["push"] / phi["mass"],
+        cost=lambda trace: trace**2,
+    )
+"""
+
+
+def test_sensitivity_over_every_name_of_different_scales_is_refused(capsys, tmp_path, monkeypatch):
+    path = tmp_path / "scales.py"
+    path.write_text(SCALES_PROBLEM)
+    monkeypatch.chdir(tmp_path)
+    # mass: 0.2 / sqrt(12) = 0.0577; push: 5; 86.6x apart
+    err = refused(capsys, ["sensitivity", f"{path}:make", *TINY], "differ by 86.6x, more than 10x")
+    assert "(mass 0.0577, push 5)" in err and "--vary mass,push" in err
+    assert list(tmp_path.iterdir()) == [path]
+    out = tmp_path / "chosen"
+    status, printed, err = run(
+        capsys, "sensitivity", f"{path}:make", "--vary", "mass,push", *TINY, "--out", str(out)
+    )
+    assert status == 0, err
+    saved = json.loads((out / "certificate-sensitivity.json").read_text())
+    norm = "Euclidean over the entries of mass, push, unweighted (scales: mass 0.0577, push 5)"
+    assert saved["provenance"]["slope_norm"] == norm
+    assert "the scales differ by 86.6x (names chosen by --vary)" in printed
+
+
+def test_sensitivity_says_which_norm_it_takes(capsys, tmp_path):
+    # toy's scales, 0.1 and 1, are 10x apart: at the limit, accepted
+    status, printed, _ = run(capsys, "sensitivity", "toy", *TINY, "--out", str(tmp_path / "out"))
+    assert status == 0
+    expected = "Euclidean over the entries of initial_state, noise, unweighted (scales: "
+    assert f"||Δφ||: {expected}initial_state 0.1, noise 1)\n" in printed
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["certify", "toy", "--metric", "speed"],
+        ["certify", "toy", "--design", "nowhere.json"],
+        ["sensitivity", "toy", "--vary", "nose"],
+        ["optimize", "toy", "--samples", "0"],
+        ["run", "toy", "--blocks", "5"],
+        ["coverage", "--blocks", "9"],
+    ],
+)
+def test_a_command_refused_with_its_default_folder_leaves_no_files(
+    capsys, tmp_path, monkeypatch, no_work, argv
+):
+    monkeypatch.chdir(tmp_path)
+    status, _, err = run(capsys, *argv)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- a design file whose problem's code changed -------------------------------------------------
+
+
+def test_certify_refuses_a_design_of_changed_code_unless_allowed(capsys, tmp_path):
+    import jax.numpy as jnp
+
+    from assay.cases import load_problem
+    from assay.runs import save_design
+
+    spec = metric_problem(tmp_path)
+    save_design(tmp_path / "design.json", load_problem(spec), jnp.array([0.75]), spec, {})
+    source = tmp_path / "metric_problem.py"
+    source.write_text(source.read_text().replace("error**2", "2.0 * error**2"))
+    argv = ["certify", spec, "--design", str(tmp_path / "design.json"), *TINY]
+    status, _, err = run(capsys, *argv, "--out", str(tmp_path / "refused"))
+    assert status == 2 and "allow_code_change" in err
+    assert not (tmp_path / "refused").exists()
+    out = tmp_path / "allowed"
+    status, _, err = run(capsys, *argv, "--allow-code-change", "--out", str(out))
+    assert status == 0, err
+    provenance = json.loads((out / "certificate-worst-case.json").read_text())["provenance"]
+    assert provenance["design_file_code_changes"]
+    assert any("cost" in change for change in provenance["design_file_code_changes"])

@@ -5,6 +5,7 @@ Every Ray test but one shares the session's instance (`ray_executor`, from `test
 the test of a run that starts and stops its own instance runs it in a child process.
 """
 
+import dataclasses
 import json
 import os
 import signal
@@ -128,17 +129,20 @@ def test_top_values_on_ray_equal_local_to_the_bit(ray_executor, toy):
 
 
 def test_a_spec_that_loads_another_problem_is_refused(ray_executor, toy):
+    """The workers compare the fingerprint of the problem they load with the caller's, on every
+    task: a problem changed in memory is refused, even after the spec's own problem ran."""
+    run = dict(key=jax.random.key(0), blocks=10, block_size=5, executor=ray_executor)
+    block_maxima(toy, toy.design, problem_spec="toy", **run)  # compiles the workers' chunk
+    scaled = dataclasses.replace(toy, cost=lambda trace: 100.0 * toy.cost(trace))
     frozen = toy.freeze(initial_state=1.0)
-    with pytest.raises(ValueError, match="loads a problem that differs"):
-        block_maxima(
-            frozen,
-            frozen.design,
-            key=jax.random.key(0),
-            blocks=4,
-            block_size=5,
-            executor=ray_executor,
-            problem_spec="toy",
-        )
+    for problem, difference in [
+        (scaled, "the cost: the caller's problem has test_executors."),
+        (frozen, "frozen names: the caller's problem freezes ['initial_state']"),
+    ]:
+        with pytest.raises(ValueError, match="loads a problem that differs") as error:
+            certify(problem, problem.design, problem_spec="toy", **run)
+        assert difference in str(error.value)
+        assert "must build exactly the problem passed in" in str(error.value)
 
 
 def test_a_killed_worker_changes_nothing(ray_executor, toy, tmp_path):

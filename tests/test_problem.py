@@ -151,3 +151,103 @@ def test_flat_round_trip_and_bounds():
     assert jax.tree_util.tree_structure(rebuilt) == jax.tree_util.tree_structure(problem.design)
     with pytest.raises(ValueError, match="shape"):
         problem.unflatten(jnp.zeros(5))
+
+
+@pytest.mark.parametrize("bound", [0.5, np.float64(0.5), jnp.array(0.5), np.array(0.5)])
+def test_one_number_bounds_every_entry(bound):
+    problem = make(design={"gain": jnp.array(1.0), "offset": jnp.ones(2)}, lower=bound, upper=2.0)
+    lower, upper = problem.flat_bounds()
+    np.testing.assert_array_equal(lower, [0.5, 0.5, 0.5])
+    np.testing.assert_array_equal(upper, [2.0, 2.0, 2.0])
+
+
+def test_a_leaf_bound_may_be_a_list_or_none():
+    problem = make(lower={"gain": None, "offset": [0.0, -1.0]})
+    np.testing.assert_array_equal(problem.flat_bounds()[0], [-np.inf, 0.0, -1.0])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"lower": {"gain": 0.0}}, r"one number \(the bound of every entry\).*present keys"),
+        ({"lower": [0.0, 0.0]}, "one number"),
+        ({"lower": {"gain": 0.0, "offset": [0.0, 0.0, 0.0]}}, r"bound of offset has shape \(3,\)"),
+        ({"upper": {"gain": None, "offset": jnp.array([1.0, jnp.nan])}}, "bound of offset .*NaN"),
+        (
+            {"lower": {"gain": 0.0, "offset": jnp.array([0.0, 1.0])}, "upper": 0.5},
+            r"above upper bound for offset\[1\] \(lower 1, upper 0.5\)$",
+        ),
+        (
+            {"lower": 0.0, "design": {"gain": jnp.array(1.0), "offset": jnp.array([0.5, -2.0])}},
+            r"outside its bounds at offset\[1\] \(value -2, lower 0, upper inf\)$",
+        ),
+        (
+            {"design": {"gain": jnp.array(1.0), "offset": jnp.array([0.0, jnp.inf])}},
+            r"non-finite entries: offset\[1\]=inf$",
+        ),
+        (
+            {
+                "design": {"gain": jnp.array(1.0), "offset": jnp.array([0.0, 3.0])},
+                "upper": 2.0,
+                "design_names": ("k", "x", "y"),
+            },
+            r"outside its bounds at y \(value 3, lower -inf, upper 2\)$",
+        ),
+    ],
+)
+def test_bound_and_design_errors_name_the_entries(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        make(**overrides)
+
+
+@pytest.mark.parametrize(
+    ("design", "where"),
+    [([1.0, 2.0], "the design is"), ({"gain": jnp.array(1.0), "offset": (0.0, 1.0)}, "offset is")],
+)
+def test_a_list_of_numbers_as_design_gets_the_jnp_array_hint(design, where):
+    with pytest.raises(ValueError, match=rf"{where} a Python list .*jnp\.array\(\[1\.0, 2\.0\]\)"):
+        make(design=design)
+
+
+def test_a_list_of_arrays_is_a_design():
+    problem = make(
+        design=[jnp.array(1.0), jnp.zeros(2)], simulate=lambda theta, phi: theta[0] * phi["a"]
+    )
+    assert problem.entry_names == ("theta[0]", "theta[1][0]", "theta[1][1]")
+    assert isinstance(problem.unflatten(problem.flatten(problem.design)), list)
+
+
+def test_unflatten_of_a_wrong_size_lists_the_entries():
+    with pytest.raises(ValueError, match=r"one value per entry \(gain, offset\[0\], offset\[1\]\)"):
+        make().unflatten(jnp.zeros(5))
+
+
+@pytest.mark.parametrize(
+    ("key", "message"),
+    [
+        (0, r"got the integer 0: pass jax\.random\.key\(0\)"),
+        (np.int64(7), r"pass jax\.random\.key\(7\)"),
+        (jnp.array(3), r"\(jax\.random\.key\(3\)\), got an array of dtype int"),
+        (jnp.zeros(3), r"\(jax\.random\.key\(seed\)\), got an array of dtype float"),
+        (None, "key is required"),
+        (jax.random.split(jax.random.key(0), 2), r"key array of shape \(2,\)"),
+    ],
+)
+def test_a_seed_or_other_non_key_gets_the_key_hint(key, message):
+    with pytest.raises(ValueError, match=message):
+        assay.problem.check_key(key)
+    with pytest.raises(ValueError, match=message):
+        make().sample_exogenous(key, 2)
+
+
+def test_a_raw_key_draws_as_its_typed_key():
+    problem = make()
+    raw = problem.sample_exogenous(jax.random.PRNGKey(3), 4)
+    typed = problem.sample_exogenous(jax.random.wrap_key_data(jax.random.PRNGKey(3)), 4)
+    assert all(np.array_equal(raw[name], typed[name]) for name in raw)
+
+
+def test_format_draw_shows_large_arrays_by_shape_and_range():
+    phis = {"noise": jnp.arange(24.0).reshape(2, 4, 3), "mass": jnp.array([1.0, 2.0])}
+    assert assay.problem.format_draw(phis, 1) == "mass=2, noise=array of shape (4, 3) in [12, 23]"
+    assert assay.problem.format_draw(phis, 0, names=["mass"]) == "mass=1"

@@ -1,8 +1,11 @@
 """assay: design robotic systems with exact gradients, then certify them.
 
-The public API is re-exported here; see the README for a tour.
+The public API is re-exported here; see the README for a tour. `assay.executors` (where
+certification's blocks are simulated: this process or a Ray cluster) comes with it.
 """
 
+from assay import executors
+from assay._precision import enable_double_precision
 from assay.certify import (
     BlockMaxima,
     Certificate,
@@ -34,6 +37,8 @@ __all__ = [
     "block_maxima",
     "certify",
     "coverage_study",
+    "enable_double_precision",
+    "executors",
     "fit_gev",
     "ks_soundness",
     "optimize",

@@ -1,8 +1,7 @@
-"""Atomic file writes and design fingerprints, shared by checkpoints, certificates and runs."""
+"""Atomic file writes, shared by checkpoints, certificates, stores and runs."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -44,8 +43,3 @@ def atomic_write_npz(path: str | os.PathLike[str], **arrays: Any) -> None:
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     atomic_write_bytes(path, buffer.getvalue())
-
-
-def fingerprint(flat: Any) -> str:
-    """A sha256 hex digest of a flat vector's float64 bytes (for provenance and checkpoints)."""
-    return hashlib.sha256(np.ascontiguousarray(flat, dtype=np.float64).tobytes()).hexdigest()

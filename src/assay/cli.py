@@ -183,8 +183,27 @@ def command_optimize(args: argparse.Namespace) -> int:
     if result.status == "interrupted":
         print(f"interrupted: run the same command again to resume from {out}")
         return 130
+    _print_design(problem, problem.design, result.design, out)
     print(f"wrote {out}/design.json, history.csv, optimize.json")
     return 0
+
+
+_DESIGN_ROWS_SHOWN = 20
+"""The design entries `optimize` and `run` list; a larger design (a planner's weights) is in
+its design.json, and the entries that ended at a bound are named whatever their number."""
+
+
+def _print_design(problem: Any, initial: Any, optimized: Any, out: Path) -> None:
+    """The design by its entries' names, initial and optimized, flagging those at a bound."""
+    from assay.progress import DESIGN_HEADER, bound_note, design_rows
+
+    rows = design_rows(problem, initial, optimized)
+    print(table(rows[:_DESIGN_ROWS_SHOWN], DESIGN_HEADER))
+    if len(rows) > _DESIGN_ROWS_SHOWN:
+        print(f"... and {len(rows) - _DESIGN_ROWS_SHOWN} more entries, all in {out}/design.json")
+    note = bound_note(problem, optimized)
+    if note is not None:
+        print(note)
 
 
 _RUN_SETTINGS = (
@@ -229,10 +248,11 @@ def _run_config(args: argparse.Namespace):
 def command_run(args: argparse.Namespace) -> int:
     from assay.pipeline import run
     from assay.progress import simulation_progress
+    from assay.runs import load_design
 
     config = _run_config(args)
     out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}")
-    config.validate(out)  # before a cluster starts; `run` checks again, at no cost
+    problem = config.validate(out)  # before a cluster starts; `run` checks again, at no cost
     executor = _executor(args)
     try:
         if executor is None:
@@ -268,6 +288,7 @@ def command_run(args: argparse.Namespace) -> int:
         f"times: compile {timings['compile']:.1f} s, optimize {timings['optimize']:.1f} s "
         f"(compile included), certify {timings['certify']:.1f} s"
     )
+    _print_design(problem, problem.design, load_design(out / "design.json", problem), out)
     print(summary["statements"]["optimized"])
     print(f"wrote {out}/")
     return 0
@@ -307,11 +328,14 @@ def command_ablate(args: argparse.Namespace) -> int:
 
 
 def _certify_common(args: argparse.Namespace, kind: str) -> int:
+    import dataclasses
+
     from assay import _keys
+    from assay.cases import case_hooks, certified_metric
     from assay.certify.certificate import certify, sensitivity
-    from assay.pipeline import SettingError, check_output, check_settings
+    from assay.pipeline import check_output, check_settings
     from assay.progress import SimulationProgress
-    from assay.runs import load_design
+    from assay.runs import read_design
 
     check_settings(
         metric=args.metric,
@@ -327,21 +351,20 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     )
     problem = _load(args)
     check_settings(problem, metric=args.metric)
-    design = load_design(args.design, problem) if args.design else problem.design
-    vary = None
-    if kind == "sensitivity" and args.vary:
-        vary = [name.strip() for name in args.vary.split(",") if name.strip()]
-        unknown = sorted(set(vary) - set(problem.exogenous))
-        if unknown or not vary:
-            raise SettingError(
-                "vary",
-                args.vary,
-                f"comma-separated exogenous names of {problem.name}: {sorted(problem.exogenous)}",
-                f"unknown: {unknown}" if unknown else "no name given",
-            )
+    metric = certified_metric(args.case, args.metric, problem)
+    design = problem.design
+    code_changes: tuple[str, ...] = ()
+    if args.design:
+        found = read_design(args.design, problem, allow_code_change=args.allow_code_change)
+        design, code_changes = found.design, found.code_changes
+    vary: list[str] | None = None
+    nominal = None
+    if kind == "sensitivity":
+        study = case_hooks(args.case).sensitivity
+        vary, nominal, norm, caution = _sensitivity_names(args, problem, study)
     # The certificate's folder is made when the first blocks are saved, so a command refused
     # before then leaves nothing behind.
-    out = check_output(args.out)
+    out = check_output(args.out or _default_folder(args, problem, design, metric, vary))
     # The streams of `assay run` with this seed: the same blocks, and a fit key that is no
     # block's key.
     stream = _keys.sensitivity_key if kind == "sensitivity" else _keys.certification_key
@@ -350,7 +373,7 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         executor=_executor(args),
         problem_spec=(args.case, _problem_options(args)),
         key=stream(args.seed),
-        metric=args.metric,
+        metric=metric,
         blocks=args.blocks,
         block_size=args.block_size,
         holdout=args.holdout,
@@ -364,18 +387,11 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     )
     try:
         if kind == "sensitivity":
-            from assay.cases import case_module
-
-            study = getattr(case_module(args.case), "SENSITIVITY", None) or {}
-            certificate = sensitivity(
-                problem,
-                design,
-                vary=vary if vary is not None else study.get("vary"),
-                nominal=study.get("nominal"),
-                **common,
-            )
+            certificate = sensitivity(problem, design, vary=vary, nominal=nominal, **common)
+            extra: dict[str, Any] = {"slope_norm": norm}
         else:
             certificate = certify(problem, design, **common)
+            extra = {}
     except KeyboardInterrupt:
         print(
             f"interrupted; the finished blocks are saved in {out}/. Run the same command "
@@ -383,10 +399,135 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
             file=sys.stderr,
         )
         return 130
+    if code_changes:
+        # The design file was written for this problem before its code changed: say so.
+        extra["design_file_code_changes"] = list(code_changes)
+    if extra:
+        provenance = {**certificate.provenance, **extra}
+        certificate = dataclasses.replace(certificate, provenance=provenance)
     path = certificate.save(out / f"certificate-{kind}.json")
     print(certificate.summary_table())
+    if kind == "sensitivity":
+        print(f"||Δφ||: {norm}" + (f"; {caution}" if caution else ""))
     print(f"wrote {path}")
     return 0
+
+
+_SCALE_RATIO_LIMIT = 10.0
+"""How much the scales of the names `assay sensitivity` varies by default may differ.
+
+The slope |ΔJ| / ||Δφ|| takes the Euclidean norm over the varied names' entries as they are,
+unweighted. For a random pair the distance is then mostly the widest names' change: a metric
+that moves with a name r times narrower than the widest shows in the slopes of typical pairs
+about r times smaller than in its own units, and the constant certified mixes units at that
+ratio. Within a factor of 10 every name counts within an order of magnitude of its own scale;
+beyond it the names to vary must be chosen (`--vary`, or a case's `SENSITIVITY` study)."""
+
+
+def _name_scales(problem: Any, names: Sequence[str]) -> dict[str, float]:
+    """Each exogenous name's scale: the root mean square of its entries' standard deviations
+    (NaN where the distribution has no finite one)."""
+    import numpy as np
+
+    scales = {}
+    for name in names:
+        try:
+            variance = np.asarray(problem.exogenous[name].variance, dtype=np.float64)
+        except (AttributeError, NotImplementedError):
+            variance = np.array(np.nan)
+        scales[name] = float(np.sqrt(np.mean(variance)))
+    return scales
+
+
+def _sensitivity_names(
+    args: argparse.Namespace, problem: Any, study: Mapping[str, Any] | None
+) -> tuple[list[str] | None, Mapping[str, Any] | None, str, str | None]:
+    """The names `assay sensitivity` varies, the nominal values of the others, which norm the
+    slopes take, and a caution where the names' scales differ (`None` where they do not).
+
+    `--vary` names them, else the case's `SENSITIVITY` study, else every name that is not frozen,
+    which is refused when the names' scales differ by more than `_SCALE_RATIO_LIMIT` (or one of
+    them has no finite standard deviation).
+    """
+    import math
+
+    from assay.pipeline import SettingError
+
+    nominal = study.get("nominal") if study is not None else None
+    if args.vary:
+        vary = [name.strip() for name in args.vary.split(",") if name.strip()]
+        unknown = sorted(set(vary) - set(problem.exogenous))
+        if unknown or not vary:
+            raise SettingError(
+                "vary",
+                args.vary,
+                f"comma-separated exogenous names of {problem.name}: {sorted(problem.exogenous)}",
+                f"unknown: {unknown}" if unknown else "no name given",
+            )
+        names, chosen = sorted(set(vary)), "--vary"
+    elif study is not None:
+        vary = list(study["vary"])
+        names, chosen = sorted(set(vary)), "the case's SENSITIVITY study"
+    else:
+        vary, names, chosen = None, list(problem.varying), ""
+    scales = _name_scales(problem, names)
+    shown = ", ".join(f"{name} {scale:.3g}" for name, scale in scales.items())
+    finite = [scale for scale in scales.values() if math.isfinite(scale) and scale > 0]
+    ratio = max(finite) / min(finite) if len(finite) == len(scales) else math.inf
+    # float32 parameters (0.1 held as 0.100000001) must not decide a ratio at the limit
+    mixed = ratio > _SCALE_RATIO_LIMIT * (1 + 1e-6)
+    if mixed and not chosen:
+        differ = (
+            f"their scales (standard deviations) differ by {ratio:.3g}x, more than "
+            f"{_SCALE_RATIO_LIMIT:g}x"
+            if math.isfinite(ratio)
+            else "the scale of one of them is unknown (no finite standard deviation)"
+        )
+        raise UsageError(
+            f"without --vary every exogenous name of {problem.name} varies and the slopes "
+            f"take the unweighted Euclidean norm over all of them, but {differ} ({shown}); "
+            f"choose the names with --vary (all of them, --vary {','.join(names)}, accepts "
+            "the unweighted norm)"
+        )
+    norm = f"Euclidean over the entries of {', '.join(names)}, unweighted (scales: {shown})"
+    caution = (
+        f"the scales differ by {ratio:.3g}x (names chosen by {chosen}), so a change of the "
+        "widest names weighs most"
+        if mixed
+        else None
+    )
+    return vary, nominal, norm, caution
+
+
+def _default_folder(
+    args: argparse.Namespace, problem: Any, design: Any, metric: str, vary: Sequence[str] | None
+) -> Path:
+    """`runs/COMMAND-CASE-HASH`, the default folder of `certify` and `sensitivity`.
+
+    HASH (8 hex digits) is of what the stored blocks depend on: the case (a file by its full
+    path) and its options, the design, the metric, the varied names, the seed, the block size
+    and the precision. Two different certifications never share a folder, and the same command
+    finds its own blocks again to resume.
+    """
+    import hashlib
+
+    from assay.certify.sampling import design_hash
+
+    path, separator, factory = args.case.rpartition(":")
+    case = f"{Path(path).resolve()}:{factory}" if separator else args.case
+    identity = {
+        "case": case,
+        "options": _problem_options(args),
+        "design": design_hash(problem, design),
+        "metric": metric,
+        "vary": sorted(vary) if vary is not None else list(problem.varying),
+        "seed": args.seed,
+        "block_size": args.block_size,
+        "precision": args.precision,
+    }
+    text = json.dumps(identity, sort_keys=True, default=str)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:8]
+    return Path("runs") / f"{args.command}-{Path(path or args.case).stem}-{digest}"
 
 
 def command_certify(args: argparse.Namespace) -> int:
@@ -797,10 +938,25 @@ def _add_optimize_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--variance-weight", type=float, default=0.1, help="weight λ of the variance (0.1)"
     )
-    parser.add_argument("--method", choices=METHODS, default="L-BFGS-B")
-    parser.add_argument("--gradient", choices=("ad", "fd"), default="ad")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
-    parser.add_argument("--max-iterations", type=int, default=100)
+    parser.add_argument(
+        "--method",
+        choices=METHODS,
+        default="L-BFGS-B",
+        help="the optimizer (L-BFGS-B; of these only SLSQP and trust-constr honour a problem's "
+        "constraints)",
+    )
+    parser.add_argument(
+        "--gradient",
+        choices=("ad", "fd"),
+        default="ad",
+        help="gradients by automatic differentiation (ad, the default) or finite differences",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="random seed; it draws the sample set (0)"
+    )
+    parser.add_argument(
+        "--max-iterations", type=int, default=100, help="the optimizer's iteration limit (100)"
+    )
 
 
 def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
@@ -822,6 +978,16 @@ def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+_METRIC_HELP = (
+    "the metric to certify, also the one whose slopes a sensitivity bounds (default: the case's "
+    "CERTIFY_METRIC, else cost)"
+)
+"""One help text for `--metric` in every command: the rule of `assay.cases.certified_metric`."""
+_FIT_HELP = "how the GEV is fitted: maximum likelihood (mle, the default) or NUTS (bayes)"
+_LEVEL_HELP = "the bound's content and confidence (0.97)"
+_CERTIFY_SEED_HELP = "random seed; with the seed of an `assay run`, its blocks and fit key (0)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The `assay` argument parser with every subcommand."""
     from assay import __version__
@@ -834,7 +1000,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"assay {__version__}")
     quiet = "print only results and errors"
     parser.add_argument("--quiet", action="store_true", help=quiet)
-    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    commands = parser.add_subparsers(
+        dest="command", metavar="COMMAND", help="`assay COMMAND --help` lists its options"
+    )
 
     cases = commands.add_parser("cases", help="list the built-in cases")
     cases.set_defaults(handler=command_cases)
@@ -842,7 +1010,9 @@ def build_parser() -> argparse.ArgumentParser:
     optimize = commands.add_parser("optimize", help="optimize a design")
     _add_case(optimize)
     _add_optimize_options(optimize)
-    optimize.add_argument("--out", default="runs/optimize", help="run directory")
+    optimize.add_argument(
+        "--out", default="runs/optimize", help="run directory (default runs/optimize)"
+    )
     optimize.set_defaults(handler=command_optimize)
 
     for name, handler, text in [
@@ -855,8 +1025,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--config", help="a run.toml, or a run directory to reproduce")
         _add_optimize_options(sub)
         _add_sampling_options(sub)
-        sub.add_argument("--fit", choices=("mle", "bayes"), default="mle")
-        sub.add_argument("--metric", help="metric to certify (default: the case's choice)")
+        sub.add_argument("--fit", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+        sub.add_argument("--metric", help=_METRIC_HELP)
         _add_executor_options(sub)
         sub.add_argument("--out", help="run directory (default runs/CASE)")
         sub.set_defaults(handler=handler, **dict.fromkeys(_RUN_SETTINGS))
@@ -868,27 +1038,41 @@ def build_parser() -> argparse.ArgumentParser:
         sub = commands.add_parser(name, help=text)
         _add_case(sub)
         sub.add_argument("--design", help="design.json from a run (default: the initial design)")
-        sub.add_argument("--metric", default="cost", help="metric to certify (cost)")
+        sub.add_argument(
+            "--allow-code-change",
+            action="store_true",
+            help="read --design although the problem's code changed since the file was written "
+            "(its structure, exogenous names and metrics must still match); the certificate "
+            "records the differences",
+        )
+        sub.add_argument("--metric", help=_METRIC_HELP)
         _add_sampling_options(sub)
-        sub.add_argument("--method", choices=("mle", "bayes"), default="mle")
-        sub.add_argument("--level", type=float, default=0.97, help="content and confidence")
-        sub.add_argument("--seed", type=int, default=0)
-        sub.add_argument("--out", default=f"runs/{name}", help="output directory")
+        sub.add_argument("--method", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+        sub.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)
+        sub.add_argument("--seed", type=int, default=0, help=_CERTIFY_SEED_HELP)
+        sub.add_argument(
+            "--out",
+            help=f"output folder (default runs/{name}-CASE-HASH, HASH naming the case, its "
+            "options, the design, metric, seed, block size and precision: another design gets "
+            "another folder, the same command resumes in its own)",
+        )
         if name == "sensitivity":
             sub.add_argument(
                 "--vary",
                 help="comma-separated exogenous names (default: the case's SENSITIVITY study, "
-                "else all); the others are held at the case's nominal values",
+                "else every name, refused when their scales differ by more than "
+                f"{_SCALE_RATIO_LIMIT:g}x); the others are held at the case's nominal values. "
+                "The slopes' norm is Euclidean over the varied names' entries, unweighted",
             )
         _add_executor_options(sub)
         sub.set_defaults(handler=handler)
 
     fit = commands.add_parser("fit-gev", help="fit a GEV to a column of maxima in a CSV file")
-    fit.add_argument("file")
+    fit.add_argument("file", help="a CSV file with a header row")
     fit.add_argument("--column", help="column name (needed when there are several)")
     fit.add_argument("--negate", action="store_true", help="fit -x (minima as maxima)")
-    fit.add_argument("--method", choices=("mle", "bayes"), default="mle")
-    fit.add_argument("--level", type=float, default=0.97, help="content and confidence")
+    fit.add_argument("--method", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+    fit.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)
     fit.add_argument(
         "--seed",
         type=int,
@@ -907,12 +1091,16 @@ def build_parser() -> argparse.ArgumentParser:
         "1000 and 100, 200, 1000 blocks, 200 certificates each)",
     )
     coverage.add_argument("--parents", help="comma-separated parents (default: all)")
-    coverage.add_argument("--repetitions", type=int, default=100)
-    coverage.add_argument("--blocks", type=int, default=200)
-    coverage.add_argument("--block-size", type=int, default=1000)
-    coverage.add_argument("--level", type=float, default=0.97)
-    coverage.add_argument("--method", choices=("mle", "bayes"), default="mle")
-    coverage.add_argument("--seed", type=int, default=0)
+    coverage.add_argument(
+        "--repetitions", type=int, default=100, help="certificates per parent (100)"
+    )
+    coverage.add_argument(
+        "--blocks", type=int, default=200, help="block maxima per certificate (200)"
+    )
+    coverage.add_argument("--block-size", type=int, default=1000, help="draws per block (1000)")
+    coverage.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)
+    coverage.add_argument("--method", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+    coverage.add_argument("--seed", type=int, default=0, help="random seed of the study (0)")
     coverage.add_argument("--out", help="write the study as JSON here")
     _add_executor_options(coverage)
     coverage.set_defaults(handler=command_coverage)
@@ -928,7 +1116,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(handler=command_sweep)
 
     report = commands.add_parser("report", help="rebuild report.html of a run directory")
-    report.add_argument("run_dir")
+    report.add_argument("run_dir", help="a run directory written by `assay run`")
     report.set_defaults(handler=command_report)
 
     new = commands.add_parser("new", help="write a commented problem file to start from")

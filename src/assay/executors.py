@@ -5,7 +5,11 @@ draws from `jax.random.fold_in(key, b)`, so a certificate computed on a cluster 
 computed here, to the bit, on the same platform. `LocalExecutor` runs in this process (what
 `executor=None` does). `RayExecutor` runs tasks on Ray workers: one actor per worker that loads
 the problem once from its spec (`assay.cases.load_problem`), compiles the chunk function once and
-serves many tasks. A problem holds closures, so it never travels; its spec does.
+serves many tasks. A problem holds closures, so it never travels; its spec does. The caller
+sends its problem's fingerprint (`assay.fingerprint.problem_fingerprint`) with every task, and a
+worker whose loaded problem has another one refuses the task, saying what differs: a spec that
+builds another problem than the one passed in (a cost changed in memory, say) is an error, never
+a certificate of the spec's problem.
 
 A worker that dies mid-task is restarted by Ray and its task runs again (on it or on another
 worker); results are deterministic, so nothing changes. Finished blocks reach the sampling store
@@ -43,11 +47,10 @@ from assay.certify.sampling import (
     ProblemSpec,
     _check_problem_spec,
     _chunk_function,
-    _frozen_identity,
     _run_tasks,
-    design_hash,
     local_chunk_function,
 )
+from assay.fingerprint import fingerprint_differences, problem_fingerprint
 from assay.problem import DesignProblem
 
 __all__ = ["Executor", "LocalExecutor", "RayExecutor", "TaskFunction", "load_cached"]
@@ -125,13 +128,23 @@ def load_cached(context: dict[str, Any], spec: str, options: Mapping[str, Any]) 
     return problems[name]
 
 
-def _fingerprint(problem: DesignProblem) -> tuple[Any, ...]:
-    """What a worker's problem must share with the caller's: name, names, frozen values, design."""
-    return (
-        problem.name,
-        tuple(sorted(problem.exogenous)),
-        repr(_frozen_identity(problem.frozen)),
-        design_hash(problem, problem.design),
+def _refuse_other_problem(
+    problem_spec: ProblemSpec, expected: Mapping[str, Any], found: Mapping[str, Any]
+) -> None:
+    """Raise when the worker's problem's fingerprint is not the caller's (see `_Worker`)."""
+    if found["digest"] == expected["digest"]:
+        return
+    differences = fingerprint_differences(
+        expected, found, "the caller's problem", "the worker's problem"
+    )
+    spec, options = problem_spec
+    raise ValueError(
+        f"problem_spec {problem_spec!r} loads a problem that differs from the one given: "
+        f"{'; '.join(differences)}. The workers certify the problem the spec loads, so it must "
+        "build exactly the problem passed in: pass the problem "
+        f"assay.cases.load_problem({spec!r}, **{dict(options)!r}) itself, or make the spec "
+        "build this one (in-memory changes such as dataclasses.replace or freeze do not reach "
+        "the workers)"
     )
 
 
@@ -224,7 +237,7 @@ class _Worker:
     def blocks(
         self,
         problem_spec: ProblemSpec,
-        fingerprint: tuple[Any, ...],
+        fingerprint: Mapping[str, Any],
         job: BlockJob,
         layout: Layout,
         design: Design,
@@ -232,22 +245,21 @@ class _Worker:
         key_impl: str,
         indices: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The blocks `indices` of the problem `problem_spec` loads, once its fingerprint is
+        found equal to the caller's `fingerprint` (checked on every task: the compiled chunk
+        is shared by every caller of the same spec and job)."""
         spec, options = problem_spec
         name = repr((spec, sorted(options.items()), job, layout, len(indices)))
         if name not in self._chunks:
             problem = job.prepare(load_cached(self._context, spec, options))
-            found = _fingerprint(problem)
-            if found != fingerprint:
-                raise ValueError(
-                    f"problem_spec {problem_spec!r} loads a problem that differs from the one "
-                    f"given (name, exogenous names, frozen values, initial design hash): "
-                    f"{found!r} on the worker, expected {fingerprint!r}"
-                )
-            self._chunks[name] = _chunk_function(
+            chunk = _chunk_function(
                 job.values(problem, layout), len(indices), 1, layout.group, job.top_values
             )
+            self._chunks[name] = (problem_fingerprint(problem), chunk)
+        found, chunk = self._chunks[name]
+        _refuse_other_problem(problem_spec, fingerprint, found)
         key = jax.random.wrap_key_data(jnp.asarray(key_data, dtype=jnp.uint32), impl=key_impl)
-        maxima, failures, top = self._chunks[name](design, key, indices)
+        maxima, failures, top = chunk(design, key, indices)
         return np.asarray(maxima), np.asarray(failures), np.asarray(top)
 
     def call(self, function: TaskFunction, item: Any) -> Any:
@@ -551,7 +563,8 @@ class RayExecutor:
             )
         import ray
 
-        fingerprint = _fingerprint(problem)
+        # What the workers must load: the caller's problem as the job simulates it.
+        fingerprint = problem_fingerprint(job.prepare(problem))
         key_data = np.asarray(jax.random.key_data(key))
         key_impl = str(jax.random.key_impl(key))
         with self._running():

@@ -29,7 +29,8 @@ import numpy as np
 
 from assay import _keys
 from assay._io import atomic_write_bytes, atomic_write_json
-from assay.cases import case_module, load_problem
+from assay._precision import check_precision
+from assay.cases import case_hooks, certified_metric, load_problem
 from assay.certify.certificate import Certificate, certify, sensitivity
 from assay.objective import GRADIENTS
 from assay.optimize import CONSTRAINED_METHODS, METHODS, optimize
@@ -254,7 +255,8 @@ class RunConfig:
         gradient: "ad" or "fd".
         seed: the seed every stage's key derives from.
         max_iterations: the optimizer's iteration limit.
-        metric: the metric to certify (None: the case's `CERTIFY_METRIC`, else "cost").
+        metric: the metric to certify (None: the case's `CERTIFY_METRIC`, else "cost"; see
+            `assay.cases.certified_metric`).
         blocks: block maxima to fit.
         block_size: simulations per block.
         holdout: further blocks for the soundness test, never used in the fit.
@@ -299,7 +301,8 @@ class RunConfig:
 
         Raises:
             SettingError: the metric, the method or `out` is not allowed.
-            ValueError: the case or its options are not.
+            ValueError: the case or its options are not, or the precision cannot run here
+                (double precision without JAX's 64-bit mode).
 
         Example:
             >>> RunConfig(case="toy").validate(tmp_path / "run").name
@@ -311,7 +314,9 @@ class RunConfig:
             metric must be a metric of toy: ['cost', 'peak'], got 'speed'
         """
         problem = self.problem()
-        check_settings(problem, metric=self.certified_metric(), method=self.method)
+        check_settings(problem, metric=self.metric, method=self.method)
+        certified_metric(self.case, self.metric, problem)
+        check_precision(self.precision, problem.design)
         if out is not None:
             check_output(out)
         return problem
@@ -354,18 +359,14 @@ class RunConfig:
         """The design problem this configuration names."""
         return load_problem(self.case, **self.options)
 
-    def _case_attribute(self, name: str, default: Any) -> Any:
-        return getattr(case_module(self.case), name, default)
-
     def certified_metric(self) -> str:
-        """The metric to certify: the configured one, or the case's own `CERTIFY_METRIC`."""
-        if self.metric is not None:
-            return self.metric
-        return str(self._case_attribute("CERTIFY_METRIC", "cost"))
+        """The metric to certify: `metric`, else the case's `CERTIFY_METRIC`, else "cost"
+        (`assay.cases.certified_metric`, the rule of every command)."""
+        return certified_metric(self.case, self.metric)
 
-    def sensitivity_study(self) -> dict[str, Any] | None:
+    def sensitivity_study(self) -> Mapping[str, Any] | None:
         """The case's `SENSITIVITY` study ({"vary": names, "nominal": values}), if it has one."""
-        return self._case_attribute("SENSITIVITY", None)
+        return case_hooks(self.case).sensitivity
 
 
 def _toml_value(value: Any) -> str:
@@ -387,8 +388,8 @@ def run(
     """Optimize the design, certify the initial and the optimized one, and write a run directory.
 
     The directory gets `config.toml`, `design.json`, `history.csv`, `optimize.json`,
-    `certificate-initial.json`, `certificate-optimized.json`, `summary.json`, figures and
-    `report.html`. Every
+    `certificate-initial.json`, `certificate-optimized.json`, `summary.json` (with the design's
+    entry names), `worst_runs.json` (`write_worst_runs`), figures and `report.html`. Every
     stage saves as it goes (the optimizer's checkpoint, the block maxima), so running again with
     the same directory resumes an interrupted run.
 
@@ -468,7 +469,10 @@ def run(
     certify_time = time.perf_counter() - started
 
     summary = _summary(config, result, certificates, metric, certify_time)
+    summary["design_names"] = list(problem.entry_names)
     atomic_write_json(out / "summary.json", summary)
+    designs = {"initial": problem.design, "optimized": result.design}
+    write_worst_runs(config, problem, {**designs, "sensitivity": result.design}, out)
     write_figures(config, problem, {"initial": problem.design, "optimized": result.design}, out)
     write_report(out)
     return summary
@@ -531,6 +535,92 @@ def _summary(
     }
 
 
+WORST_RUNS = 5
+"""How many worst runs of each certificate `write_worst_runs` keeps."""
+
+
+def write_worst_runs(
+    config: RunConfig, problem: DesignProblem, designs: Mapping[str, Any], out: Path
+) -> Path:
+    """The worst runs of each certificate in `out`, in `worst_runs.json`, with their figures.
+
+    For each `certificate-LABEL.json` whose design is in `designs`, the block maxima are read
+    back from `maxima-LABEL.npz` (nothing is sampled again) and the `WORST_RUNS` worst blocks
+    re-simulated (`assay.certify.worst.worst_runs`). `worst_runs.json` maps each label to
+    `WorstRuns.to_dict()` plus `"figures"`, the files (relative to `out`) of the worst runs'
+    figures: when the case has a `run_figure(problem, design, exogenous, **options)` hook
+    (one run's draws, without a batch axis, to a matplotlib Figure; it gets the case options
+    it names), `worst_runs/LABEL-RANK.png` for each worst run of a worst-case certificate
+    (rank 1 is the worst; a sensitivity certificate's worst runs are pairs, which the hook
+    does not draw). A certificate whose worst runs cannot be found (its store is gone, or
+    re-simulating does not give its maxima: blocks run on another platform, say) gets
+    `{"error": reason}` instead, and a warning is logged; the run goes on.
+
+    Returns:
+        The path of `worst_runs.json`.
+
+    Example:
+        >>> config = RunConfig.from_toml("runs/toy")  # doctest: +SKIP
+        >>> write_worst_runs(config, config.problem(), designs, Path("runs/toy"))  # doctest: +SKIP
+        PosixPath('runs/toy/worst_runs.json')
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from assay.certify.sampling import block_maxima, slope_maxima
+    from assay.certify.worst import worst_runs
+
+    hook = case_hooks(config.case).run_figure
+    record: dict[str, Any] = {}
+    for label, design in designs.items():
+        path = out / f"certificate-{label}.json"
+        if not path.exists():
+            continue
+        certificate = Certificate.load(path)
+        store = out / f"maxima-{label}.npz"
+        sampled: dict[str, Any] = dict(
+            metric=certificate.metric,
+            blocks=certificate.blocks + certificate.holdout,
+            block_size=certificate.block_size,
+            store=store,
+            precision=config.precision,
+        )
+        nominal = None
+        try:
+            if not store.exists():
+                raise ValueError(f"its block maxima store {store.name} is missing")
+            if certificate.kind == "sensitivity":
+                key = _keys.sensitivity_key(config.seed)
+                nominal = (config.sensitivity_study() or {}).get("nominal")
+                sample = slope_maxima(
+                    problem, design, key=key, vary=certificate.vary, nominal=nominal, **sampled
+                )
+            else:
+                key = _keys.certification_key(config.seed)
+                sample = block_maxima(problem, design, key=key, **sampled)
+            worst = worst_runs(problem, design, key, sample, WORST_RUNS, nominal=nominal)
+        except ValueError as error:
+            logger.warning("no worst runs for the %s certificate: %s", label, error)
+            record[label] = {"error": str(error)}
+            continue
+        names = []
+        if hook is not None and worst.kind == "worst-case":
+            (out / "worst_runs").mkdir(exist_ok=True)
+            for rank in range(1, worst.count + 1):
+                figure = hook(
+                    problem, design, worst.draws(rank - 1), **_options_taken(hook, config.options)
+                )
+                name = f"worst_runs/{label}-{rank}.png"
+                figure.savefig(out / name, dpi=110, bbox_inches="tight")
+                plt.close(figure)
+                names.append(name)
+        record[label] = {**worst.to_dict(), "figures": names}
+    atomic_write_json(out / "worst_runs.json", record)
+    return out / "worst_runs.json"
+
+
 def write_figures(
     config: RunConfig, problem: DesignProblem, designs: dict[str, Any], out: Path
 ) -> list[Path]:
@@ -557,7 +647,7 @@ def write_figures(
         figures["sensitivity-cdf.png"] = plot_certificate_cdf(
             Certificate.load(out / "certificate-sensitivity.json")
         )
-    hook = getattr(case_module(config.case), "figures", None)
+    hook = case_hooks(config.case).figures
     if hook is not None:
         key = _keys.figures_key(config.seed)
         figures.update(hook(problem, designs, key, **_options_taken(hook, config.options)))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -15,35 +15,66 @@ from jax.flatten_util import ravel_pytree
 from assay._types import Constraints, Cost, Design, Exogenous, Key, Metrics, Simulator, Trace
 from assay.objective import objective_terms
 
-__all__ = ["DesignProblem", "independent_draws"]
+__all__ = [
+    "DesignProblem",
+    "check_key",
+    "format_draw",
+    "format_entries",
+    "independent_draws",
+    "path_name",
+]
+
+
+def _is_scalar(value: Any) -> bool:
+    """Whether a bound is one number (a Python or NumPy scalar, or a 0-d array)."""
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int | float | np.generic):
+        return True
+    return isinstance(value, np.ndarray | jax.Array) and value.ndim == 0
 
 
 def _leaf_bounds(bound: Any, design: Design, fill: float, name: str) -> list[np.ndarray]:
-    """One float64 array per design leaf, `fill` where the user gave no bound."""
-    design_leaves, design_def = jax.tree_util.tree_flatten(design)
+    """One float64 array per design leaf, `fill` where the user gave no bound.
+
+    `bound` is `None` (no bound), one number (the bound of every entry), or a pytree with the
+    design's structure holding, per leaf, `None` or anything that broadcasts to the leaf.
+    """
+    paths_and_leaves = jax.tree_util.tree_flatten_with_path(design)[0]
+    design_def = jax.tree_util.tree_structure(design)
     if bound is None:
-        return [np.full(np.shape(leaf), fill) for leaf in design_leaves]
-    bound_leaves, bound_def = jax.tree_util.tree_flatten(bound, is_leaf=lambda x: x is None)
-    if bound_def != jax.tree_util.tree_structure(design, is_leaf=lambda x: x is None):  # type: ignore[operator]
-        raise ValueError(
-            f"{name} must have the same structure as the design: got {bound_def}, "
-            f"expected {design_def} (use None for a leaf without a bound)"
-        )
+        values: list[Any] = [None] * len(paths_and_leaves)
+    elif _is_scalar(bound):
+        values = [bound] * len(paths_and_leaves)
+    else:
+        try:
+            # The bound's subtrees at the design's leaves (what tree_map hands its function);
+            # PyTreeDef's stubs do not declare the method.
+            values = design_def.flatten_up_to(bound)  # type: ignore[attr-defined]
+        except (ValueError, TypeError) as error:
+            raise ValueError(
+                f"{name} must be one number (the bound of every entry) or have the same "
+                f"structure as the design, {design_def}, with a bound or None per leaf: "
+                f"{error}"
+            ) from None
     result = []
-    for leaf, value in zip(design_leaves, bound_leaves, strict=True):
+    for (path, leaf), value in zip(paths_and_leaves, values, strict=True):
         if value is None:
             result.append(np.full(np.shape(leaf), fill))
             continue
         value = np.asarray(value, dtype=np.float64)
+        leaf_name = path_name(path) or "the design"
         try:
             result.append(np.broadcast_to(value, np.shape(leaf)).copy())
         except ValueError:
             raise ValueError(
-                f"{name} leaf of shape {value.shape} does not broadcast to the design leaf's "
-                f"shape {np.shape(leaf)}"
+                f"the {name} bound of {leaf_name} has shape {value.shape}, which does not "
+                f"broadcast to the leaf's shape {np.shape(leaf)}"
             ) from None
         if np.isnan(result[-1]).any():
-            raise ValueError(f"{name} contains NaN; use -inf/inf or None for no bound")
+            raise ValueError(
+                f"the {name} bound of {leaf_name} contains NaN; use -inf/inf or None for no bound"
+            )
     return result
 
 
@@ -72,19 +103,157 @@ def independent_draws(
     return draws
 
 
+def check_key(key: Any) -> jax.Array:
+    """`key` as one typed JAX random key, or a `ValueError` that says how to make one.
+
+    A raw `uint32[2]` key (`jax.random.PRNGKey(seed)`) is wrapped into a typed key with the same
+    random stream. An integer seed is refused with the call that makes a key of it: assay takes
+    keys, never seeds, so that every random stream is visible in the code that starts it.
+
+    Example:
+        >>> check_key(jax.random.key(0)).shape
+        ()
+        >>> check_key(0)
+        Traceback (most recent call last):
+            ...
+        ValueError: key must be a JAX random key, got the integer 0: pass jax.random.key(0)
+    """
+    if key is None:
+        raise ValueError("key is required: pass jax.random.key(seed); assay never defaults a key")
+    if isinstance(key, int | np.integer) and not isinstance(key, bool):
+        raise ValueError(
+            f"key must be a JAX random key, got the integer {int(key)}: pass "
+            f"jax.random.key({int(key)})"
+        )
+    array = key if isinstance(key, jax.Array) else jnp.asarray(key)
+    if not jnp.issubdtype(array.dtype, jax.dtypes.prng_key):
+        if array.dtype != jnp.uint32 or array.shape != (2,):
+            hint = "jax.random.key(seed)"
+            if jnp.issubdtype(array.dtype, jnp.integer) and array.shape == ():
+                hint = f"jax.random.key({int(array)})"
+            raise ValueError(
+                f"key must be a single JAX random key ({hint}), got an array of dtype "
+                f"{array.dtype} and shape {array.shape}"
+            )
+        array = jax.random.wrap_key_data(array)
+    if array.shape != ():
+        raise ValueError(
+            f"key must be a single key, got a key array of shape {array.shape}; "
+            "pick one (keys[0]) or fold an index in (jax.random.fold_in(key, i))"
+        )
+    return array
+
+
+def _format_number(value: Any) -> str:
+    return f"{float(value):.6g}"
+
+
+def _format_array(value: Any) -> str:
+    """A number to 6 significant digits, a small array in full (4 digits), a large one by range."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim == 0:
+        return _format_number(array)
+    if array.size <= 6:
+        return np.array2string(array, separator=", ", formatter={"float_kind": "{:.4g}".format})
+    finite = array[np.isfinite(array)]
+    text = f"array of shape {array.shape}"
+    if finite.size:
+        text += f" in [{finite.min():.4g}, {finite.max():.4g}]"
+    if finite.size < array.size:
+        text += f" with {array.size - finite.size} non-finite entries"
+    return text
+
+
+def format_entries(names: Sequence[str], values: Any, limit: int = 12) -> str:
+    """`name=value` for each entry (6 significant digits), the first `limit` of them.
+
+    This is how errors and reports quote a flat design: by each entry's name
+    (`DesignProblem.entry_names`), never by its flat position.
+
+    Example:
+        >>> format_entries(["kp", "kd"], [10.0, 0.123456789])
+        'kp=10, kd=0.123457'
+        >>> format_entries(["a", "b", "c"], [1.0, 2.0, 3.0], limit=2)
+        'a=1, b=2, ... (3 entries in all)'
+    """
+    values = np.ravel(np.asarray(values, dtype=np.float64))
+    pairs = [f"{name}={_format_number(v)}" for name, v in zip(names, values[:limit], strict=False)]
+    if len(values) > limit:
+        pairs.append(f"... ({len(values)} entries in all)")
+    return ", ".join(pairs)
+
+
+def format_draw(phis: Mapping[str, Any], index: int, names: Collection[str] | None = None) -> str:
+    """The exogenous values of draw `index` of a batch, `name=value` in sorted name order.
+
+    A scalar shows 6 significant digits, an array of up to 6 entries its entries, a larger one
+    its shape and range. `names` restricts the names shown (say, to the varying ones).
+
+    Example:
+        >>> phis = {"mass": jnp.array([1.0, 2.5]), "offset": jnp.array([[0.0, 1.0], [2.0, 3.0]])}
+        >>> format_draw(phis, 1)
+        'mass=2.5, offset=[2, 3]'
+    """
+    shown = sorted(phis if names is None else (n for n in phis if n in names))
+    return ", ".join(f"{name}={_format_array(np.asarray(phis[name][index]))}" for name in shown)
+
+
+def _bound_rows(names: Sequence[str], where: np.ndarray, columns: Mapping[str, np.ndarray]) -> str:
+    """`name (lower 1, upper 0)` for the first 12 entries `where`, for the bounds' errors."""
+    rows = []
+    for i in where[:12]:
+        values = ", ".join(f"{label} {_format_number(c[i])}" for label, c in columns.items())
+        rows.append(f"{names[i]} ({values})")
+    if where.size > 12:
+        rows.append(f"... ({where.size} entries in all)")
+    return ", ".join(rows)
+
+
+def path_name(path: tuple[Any, ...]) -> str:
+    """A pytree path as `a.b[1]` (dict keys and attributes joined by dots, indices in brackets).
+
+    Example:
+        >>> path, _ = jax.tree_util.tree_flatten_with_path({"planner": {"w": [0.0, 1.0]}})[0][1]
+        >>> path_name(path)
+        'planner.w[1]'
+    """
+    text = ""
+    for part in path:
+        if isinstance(part, jax.tree_util.SequenceKey):
+            text += f"[{part.idx}]"
+        elif isinstance(part, jax.tree_util.DictKey):
+            text += f".{part.key}" if text else str(part.key)
+        elif isinstance(part, jax.tree_util.GetAttrKey):
+            text += f".{part.name}" if text else part.name
+        else:
+            text += str(part)
+    return text
+
+
 def _check_design(design: Design) -> None:
-    leaves = jax.tree_util.tree_leaves(design)
-    if not leaves:
+    paths_and_leaves = jax.tree_util.tree_flatten_with_path(design)[0]
+    if not paths_and_leaves:
         raise ValueError("the design is empty: give a pytree with at least one float array")
-    for leaf in leaves:
+    for path, leaf in paths_and_leaves:
+        if (
+            isinstance(leaf, int | float)
+            and path
+            and isinstance(path[-1], jax.tree_util.SequenceKey)
+        ):
+            # A list of numbers is a pytree of Python scalars, one leaf each, and the simulator
+            # would get a list where it surely meant a vector.
+            container = path_name(path[:-1]) or "the design"
+            raise ValueError(
+                f"{container} is a Python list (or tuple) of numbers, not an array: write it as "
+                "jnp.array([...]) (jnp.array([1.0, 2.0]), not [1.0, 2.0]); a list of arrays "
+                "is a valid design pytree"
+            )
         array = np.asarray(leaf)
         if not np.issubdtype(array.dtype, np.floating):
             raise ValueError(
-                f"every design leaf must be a float array, got dtype {array.dtype}; "
-                "write integers as floats (1.0, not 1)"
+                f"every design leaf must be a float array, got dtype {array.dtype} for "
+                f"{path_name(path) or 'the design'}; write integers as floats (1.0, not 1)"
             )
-        if not np.all(np.isfinite(array)):
-            raise ValueError(f"the initial design has non-finite entries: {array}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -92,13 +261,16 @@ class DesignProblem:
     """A robust design problem: minimize E[J(S(θ, φ))] + λ Var[J(S(θ, φ))] over θ.
 
     Args:
-        design: the initial design θ0, any pytree of float arrays.
+        design: the initial design θ0, any pytree of float arrays. A vector is one array
+            (`jnp.array([1.0, 2.0])`); a Python list of numbers is refused, since its entries
+            would reach `simulate` as a list of scalars (a list of arrays is a valid pytree).
         exogenous: names mapped to `numpyro.distributions.Distribution`s; φ is drawn from them
             independently and handed to `simulate` as a dict with the same names.
         simulate: a pure, deterministic JAX function `simulate(theta, phi) -> trace`.
         cost: `cost(trace) -> scalar` to minimize.
-        lower: lower box bounds, a pytree shaped like `design` (`None` for no bound, for the
-            whole design or for one leaf).
+        lower: lower box bounds: `None` (no bound), one number (the bound of every entry:
+            `lower=0.0`), or a pytree with the structure of `design` holding, for each leaf,
+            `None` (no bound) or a value that broadcasts to the leaf's shape.
         upper: upper box bounds, as `lower`.
         constraints: `c(theta) -> vector`; a design is feasible when every entry is `>= 0`.
         metrics: further scalar functions of the trace to certify; `cost` is always one.
@@ -108,6 +280,9 @@ class DesignProblem:
             for parameters that are not independent (e.g. several names sharing one random
             variate). Each name's distribution still gives its shape and its marginal law.
             `None` (the default) draws every name independently from its distribution.
+        design_names: a name for each scalar design entry, in flat order, for messages and
+            reports (a design given as one array has no names of its own); `None` names each
+            entry by its path in the design pytree (see `entry_names`).
 
     Example:
         >>> import jax.numpy as jnp, numpyro.distributions as dist
@@ -132,6 +307,7 @@ class DesignProblem:
     frozen: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     name: str = "problem"
     sampler: Callable[[Key, int], Exogenous] | None = None
+    design_names: tuple[str, ...] | None = None
     _compiled_draws: Callable[[Key, int], Exogenous] = dataclasses.field(
         init=False, repr=False, compare=False
     )
@@ -170,20 +346,36 @@ class DesignProblem:
                 f"cannot freeze {sorted(unknown)}: not exogenous names; "
                 f"known names are {sorted(self.exogenous)}"
             )
-        lower, upper = self.flat_bounds()
-        if np.any(lower > upper):
-            where = np.flatnonzero(lower > upper)
-            raise ValueError(
-                f"lower bound above upper bound at flat design indices {where.tolist()}: "
-                f"lower {lower[where].tolist()}, upper {upper[where].tolist()}"
-            )
+        if self.design_names is not None:
+            names = tuple(self.design_names)
+            if len(names) != self.size or not all(isinstance(n, str) and n for n in names):
+                raise ValueError(
+                    f"design_names must be {self.size} non-empty strings, one per scalar design "
+                    f"entry in flat order, got {list(names)!r}"
+                )
+            if len(set(names)) != len(names):
+                raise ValueError(f"design_names must be distinct, got {list(names)!r}")
+            object.__setattr__(self, "design_names", names)
+        names = self.entry_names
         flat = np.asarray(self.flatten(self.design), dtype=np.float64)
+        bad = np.flatnonzero(~np.isfinite(flat))
+        if bad.size:
+            raise ValueError(
+                "the initial design has non-finite entries: "
+                f"{format_entries([names[i] for i in bad], flat[bad])}"
+            )
+        lower, upper = self.flat_bounds()
+        crossed = np.flatnonzero(lower > upper)
+        if crossed.size:
+            raise ValueError(
+                "lower bound above upper bound for "
+                + _bound_rows(names, crossed, {"lower": lower, "upper": upper})
+            )
         outside = np.flatnonzero((flat < lower) | (flat > upper))
         if outside.size:
             raise ValueError(
-                f"the initial design is outside its bounds at flat indices {outside.tolist()}: "
-                f"values {flat[outside].tolist()}, lower {lower[outside].tolist()}, "
-                f"upper {upper[outside].tolist()}"
+                "the initial design is outside its bounds at "
+                + _bound_rows(names, outside, {"value": flat, "lower": lower, "upper": upper})
             )
 
     # --- the design as a flat vector -----------------------------------------------------------
@@ -197,8 +389,47 @@ class DesignProblem:
         flat = jnp.asarray(flat)
         size = self.flatten(self.design).size
         if flat.shape != (size,):
-            raise ValueError(f"a flat design of this problem has shape ({size},), got {flat.shape}")
+            names = self.entry_names
+            listed = ", ".join(names[:12]) + (", ..." if size > 12 else "")
+            raise ValueError(
+                f"a flat design of this problem has shape ({size},), one value per entry "
+                f"({listed}), got shape {flat.shape}"
+            )
         return ravel_pytree(self.design)[1](flat)
+
+    @property
+    def entry_names(self) -> tuple[str, ...]:
+        """A name for each scalar design entry, in flat order: `design_names`, or its path.
+
+        A path reads as Python indexing without the quotes: `gains[1]` for entry 1 of the
+        array under the key `gains`, `planner.w[0,2]` for a nested dict's matrix entry, `kd`
+        for a scalar leaf, `theta[3]` for a design that is one array.
+
+        Example:
+            >>> import jax.numpy as jnp, numpyro.distributions as dist
+            >>> problem = DesignProblem(
+            ...     {"gains": jnp.array([1.0, 2.0]), "kd": jnp.array(0.5)},
+            ...     exogenous={"phi": dist.Normal(0.0, 1.0)},
+            ...     simulate=lambda theta, phi: theta["kd"] * phi["phi"],
+            ...     cost=lambda trace: trace**2,
+            ... )
+            >>> problem.entry_names
+            ('gains[0]', 'gains[1]', 'kd')
+        """
+        if self.design_names is not None:
+            return self.design_names
+        names: list[str] = []
+        for path, leaf in jax.tree_util.tree_flatten_with_path(self.design)[0]:
+            base = path_name(path)
+            if not base or base.startswith("["):
+                base = "theta" + base  # the design itself is an array, or a list or tuple
+            shape = np.shape(leaf)
+            if not shape:
+                names.append(base)
+                continue
+            for index in np.ndindex(*shape):
+                names.append(f"{base}[{','.join(str(i) for i in index)}]")
+        return tuple(names)
 
     @property
     def size(self) -> int:
@@ -247,7 +478,7 @@ class DesignProblem:
         """
         if isinstance(n, bool) or int(n) != n or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
-        return self._compiled_draws(key, int(n))
+        return self._compiled_draws(check_key(key), int(n))
 
     def _draws(self, key: Key, n: int) -> Exogenous:
         """`sample_exogenous` itself, compiled once per `n` by `__post_init__`."""

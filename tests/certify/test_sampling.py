@@ -645,3 +645,78 @@ def test_two_host_devices_give_identical_top_values(problem, key):
     slopes = slope_maxima(problem, DESIGN, key=key, blocks=5, block_size=37)
     assert worst_hex == worst.top.tobytes().hex()
     assert slopes_hex == slopes.top.tobytes().hex()
+
+
+def test_the_non_finite_error_quotes_the_first_failed_draws(key):
+    problem = failing_problem()
+    with pytest.raises(ValueError, match="nonfinite='inf'") as error:
+        block_maxima(problem, DESIGN, key=key, blocks=20, block_size=50)
+    first = next(
+        b
+        for b in range(20)
+        if jnp.any(problem.sample_exogenous(jax.random.fold_in(key, b), 50)["a"] > 2.2)
+    )
+    a = np.asarray(problem.sample_exogenous(jax.random.fold_in(key, first), 50)["a"])
+    runs = np.flatnonzero(a > 2.2)[:3]
+    shown = "; ".join(f"run {r} drew a={a[r]:.6g}" for r in runs)
+    assert f"in block {first}, {shown} (run r is draw r of " in str(error.value)
+    assert f"problem.sample_exogenous(jax.random.fold_in(key, {first}), 50))" in str(error.value)
+
+
+def test_the_non_finite_slope_error_quotes_both_draws_of_a_pair(key):
+    problem = failing_problem()
+    with pytest.raises(ValueError, match="nonfinite='inf'") as error:
+        slope_maxima(problem, DESIGN, key=key, blocks=20, block_size=50)
+
+    def failed_pairs(block):
+        a = np.asarray(problem.sample_exogenous(jax.random.fold_in(key, block), 100)["a"])
+        return a, np.flatnonzero((a[:50] > 2.2) | (a[50:] > 2.2))
+
+    first = next(b for b in range(20) if failed_pairs(b)[1].size)
+    a, failed = failed_pairs(first)
+    pair = failed[0]
+    assert f"in block {first}, pair {pair} drew (a={a[pair]:.6g}) and (a={a[50 + pair]:.6g})" in (
+        str(error.value)
+    )
+
+
+def test_a_seed_as_key_gets_the_key_hint(problem):
+    with pytest.raises(ValueError, match=r"pass jax\.random\.key\(0\)"):
+        block_maxima(problem, DESIGN, key=0, blocks=2, block_size=3)
+
+
+# --- the store belongs to one problem -----------------------------------------------------------
+
+
+def test_a_store_of_another_problem_is_refused_and_says_what_differs(problem, key, tmp_path):
+    import dataclasses
+
+    from assay.fingerprint import problem_fingerprint
+
+    store = tmp_path / "maxima.npz"
+    block_maxima(problem, DESIGN, key=key, blocks=3, block_size=8, store=store)
+    scaled = dataclasses.replace(problem, cost=lambda trace: 100.0 * trace)
+    with pytest.raises(ValueError, match="belongs to a different run") as error:
+        block_maxima(scaled, DESIGN, key=key, blocks=3, block_size=8, store=store)
+    assert "another problem: the cost" in str(error.value)
+    assert "delete it" in str(error.value)
+    # the same problem built again (new function objects, same code) resumes
+    again = block_maxima(simple_problem(), DESIGN, key=key, blocks=3, block_size=8, store=store)
+    assert again.resumed_blocks == 3
+    assert again.problem_fingerprint == problem_fingerprint(problem)
+
+
+def test_a_store_without_a_fingerprint_is_refused(problem, key, tmp_path):
+    import json
+
+    store = tmp_path / "maxima.npz"
+    block_maxima(problem, DESIGN, key=key, blocks=3, block_size=8, store=store)
+    with np.load(store) as saved:
+        arrays = {name: saved[name] for name in saved.files}
+    identity = json.loads(str(arrays["identity"]))
+    del identity["problem"]  # as an assay from before fingerprints wrote it
+    arrays["identity"] = np.asarray(json.dumps(identity, sort_keys=True))
+    np.savez(store, **arrays)
+    with pytest.raises(ValueError, match="without a problem fingerprint") as error:
+        block_maxima(problem, DESIGN, key=key, blocks=3, block_size=8, store=store)
+    assert "delete it" in str(error.value)

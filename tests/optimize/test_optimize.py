@@ -209,7 +209,7 @@ def test_non_finite_cost_names_iteration_design_and_samples(key):
         simulate=lambda theta, phi: theta[0] + phi["phi"],
         cost=lambda x: jnp.log(x),
     )
-    with pytest.raises(assay.NonFiniteObjectiveError, match=r"iteration 0.*samples \[\d"):
+    with pytest.raises(assay.NonFiniteObjectiveError, match=r"iteration 0.*samples \(\d"):
         assay.optimize(problem, key=key, samples=64)
 
 
@@ -298,3 +298,42 @@ def test_two_host_devices_reach_the_same_design(tmp_path):
     assert [o[0] for o in outputs] == ["1", "2"]
     np.testing.assert_allclose(float(outputs[1][1]), float(outputs[0][1]), rtol=1e-10)
     np.testing.assert_allclose(float(outputs[1][2]), float(outputs[0][2]), rtol=1e-12)
+
+
+def test_a_seed_as_key_gets_the_key_hint():
+    with pytest.raises(ValueError, match=r"got the integer 0: pass jax\.random\.key\(0\)"):
+        assay.optimize(linear_noise_problem(), key=0)
+
+
+def test_non_finite_cost_shows_the_design_by_name_and_the_failing_draws(key):
+    problem = assay.DesignProblem(
+        {"gain": jnp.array(0.5), "kd": jnp.array(1.0)},
+        exogenous=STANDARD_NORMAL,
+        simulate=lambda theta, phi: theta["gain"] * theta["kd"] + phi["phi"],
+        cost=lambda x: jnp.log(x),
+    )
+    phi = np.asarray(problem.sample_exogenous(key, 64)["phi"])
+    failing = np.flatnonzero(phi < -0.5)
+    assert failing.size > 3
+    with pytest.raises(assay.NonFiniteObjectiveError) as error:
+        assay.optimize(problem, key=key, samples=64)
+    message = str(error.value)
+    assert f"the cost is non-finite for {failing.size} samples" in message
+    assert "design gain=0.5, kd=1." in message
+    draws = "; ".join(f"sample {i}: phi={phi[i]:.6g}" for i in failing[:3])
+    assert f"draws: {draws}." in message
+
+
+def test_non_finite_gradient_names_the_entries_it_is_non_finite_in(key):
+    # d/d gain of sqrt(gain) is infinite at gain = 0, for every sample; the cost is finite.
+    problem = assay.DesignProblem(
+        {"gain": jnp.array(0.0), "offset": jnp.array(1.0)},
+        exogenous=STANDARD_NORMAL,
+        simulate=lambda theta, phi: jnp.sqrt(theta["gain"]) + theta["offset"] * phi["phi"],
+        cost=lambda x: x**2,
+    )
+    with pytest.raises(
+        assay.NonFiniteObjectiveError,
+        match=r"the gradient is non-finite for 8 samples, in gain \(0, 1, 2, 3, 4, 5, 6, 7\)",
+    ):
+        assay.optimize(problem, key=key, samples=8)

@@ -52,13 +52,14 @@ def test_cdf_has_empirical_fitted_and_level_curves(certificates, tmp_path):
     (ax,) = figure.axes
     names = labels(ax)
     assert names[:2] == ["empirical (40 blocks)", "held out (20 blocks)"]
-    assert {"3% level GEVD", "97% level GEVD", "fitted GEV (mle)", "bound"} <= set(names)
+    stated = f"stated bound {certificate.bound:.3g}"
+    assert {"3% level GEVD", "97% level GEVD", "fitted GEV (mle)", stated} <= set(names)
     assert any(isinstance(c, PolyCollection) for c in ax.collections)  # the shaded band
     fitted = next(line for line in ax.get_lines() if line.get_label() == "fitted GEV (mle)")
     x, y = fitted.get_data()
     np.testing.assert_allclose(y, certificate.fit.cdf(x))
     assert np.all(np.diff(y) >= 0)
-    bound = next(line for line in ax.get_lines() if line.get_label() == "bound")
+    bound = next(line for line in ax.get_lines() if line.get_label() == stated)
     assert bound.get_xdata()[0] == certificate.bound
     path = tmp_path / "cdf.png"
     figure.savefig(path)
@@ -73,9 +74,27 @@ def test_histogram_has_bars_and_density(certificates, tmp_path):
     heights = np.array([patch.get_height() for patch in ax.patches])
     widths = np.array([patch.get_width() for patch in ax.patches])
     np.testing.assert_allclose(np.sum(heights * widths), 1.0)  # a density histogram
-    assert {"fitted GEV", "bound"} <= set(labels(ax))
+    assert {"fitted GEV", f"stated bound {certificate.bound:.3g}"} <= set(labels(ax))
+    fitted = next(line for line in ax.get_lines() if line.get_label() == "fitted GEV")
+    x, y = fitted.get_data()
+    np.testing.assert_allclose(y, np.exp(certificate.fit.logpdf(x)))  # the GEV density
     figure.savefig(tmp_path / "histogram.png")
     assert (tmp_path / "histogram.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("plot", [plot_certificate_cdf, plot_certificate_histogram])
+def test_a_bound_far_above_the_maxima_is_named_not_drawn_to_scale(certificates, plot):
+    certificate = certificates["initial"]
+    spread = float(np.ptp(np.concatenate([certificate.maxima, certificate.holdout_maxima])))
+    top = float(max(certificate.maxima.max(), certificate.holdout_maxima.max()))
+    near = dataclasses.replace(certificate, bound=top + 1.9 * spread)
+    (ax,) = plot(near).axes
+    assert ax.get_xlim()[1] > near.bound  # drawn to scale
+    far = dataclasses.replace(certificate, bound=top + 100 * spread)
+    (ax,) = plot(far).axes
+    assert f"stated bound {far.bound:.3g} (off the scale, right)" in labels(ax)
+    assert ax.get_xlim()[1] < top + 0.5 * spread  # the maxima fill the axes
+    assert any(text.get_text() == f"stated bound {far.bound:.3g} →" for text in ax.texts)
 
 
 def test_comparison_draws_each_certificate_on_given_axes(certificates, tmp_path):
@@ -86,6 +105,7 @@ def test_comparison_draws_each_certificate_on_given_axes(certificates, tmp_path)
     for label in certificates:
         assert f"{label}: empirical" in names
         assert f"{label}: fitted GEV" in names
+        assert f"{label}: stated bound {certificates[label].bound:.3g}" in names
     figure.savefig(tmp_path / "comparison.png")
     assert (tmp_path / "comparison.png").stat().st_size > 0
     with pytest.raises(ValueError, match="non-empty mapping"):

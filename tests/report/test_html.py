@@ -60,12 +60,13 @@ def test_report_is_one_file_with_every_section(run_dir, report):
     # self-contained: every image is embedded, nothing is fetched
     sources = re.findall(r'<img src="([^"]*)"', text)
     pictures = sorted((run_dir / "figures").glob("*.png"))
-    # history, the case's figures, and per certificate its CDF, the GEV diagnostics and the
-    # threshold model's two figures (when it was fitted)
+    # history, the case's figures, and per certificate its CDF and histogram, the GEV
+    # diagnostics and the threshold model's two figures (when it was fitted); the toy case has
+    # no run_figure hook, so its worst runs have no figures
     per_certificate = 0
     for path in run_dir.glob("certificate-*.json"):
         checks = json.loads(path.read_text())["diagnostics"]
-        per_certificate += 1 + ("error" not in checks["gev"]) + 2 * ("error" not in checks["pot"])
+        per_certificate += 2 + ("error" not in checks["gev"]) + 2 * ("error" not in checks["pot"])
     assert len(sources) == 1 + len(pictures) + per_certificate
     assert all(source.startswith("data:image/png;base64,") for source in sources)
     assert not re.search(r'(src|href)="(https?:|file:|//)', text)
@@ -83,18 +84,18 @@ def test_report_states_what_the_files_hold(run_dir, report):
     for row in certificate["soundness"]["rows"]:
         assert escape(row["null_hypothesis"]) in text
         assert escape(row["conclusion"]) in text
-        assert f"{row['p_value']:.6g}" in text
+        assert f"{row['p_value']:.3g}" in text
     # the toy's bounds [0, 10] (from the loaded case), both designs, the distributions
     designs = text[text.index('<section id="designs">') : text.index('<section id="figures">')]
-    assert f"{optimize['settings']['initial_design'][0]:.6g}" in designs
-    assert f"{design['flat'][0]:.6g}" in designs
+    assert f"{optimize['settings']['initial_design'][0]:.3g}" in designs
+    assert f"{design['flat'][0]:.3g}" in designs
     problem = text[text.index('<section id="problem">') : text.index('<section id="optimization">')]
     assert re.search(r'<td class="num">0</td><td class="num">10</td>', problem)
     assert "initial_state" in problem and "Normal" in problem and "Independent" in problem
     assert "assay.cases.toy.simulate" in problem and "assay.cases.toy.cost" in problem
-    # provenance: the seed and the versions
+    # provenance: the settings (config.toml, once) and the versions
     provenance = text[text.index('<section id="provenance">') :]
-    assert re.search(r"seed</th><td class=\"num\">0</td>", provenance)
+    assert "seed = 0" in provenance and "seed</th>" not in provenance
     assert "version: jax" in provenance
 
 
@@ -105,7 +106,7 @@ def test_ablation_table_has_a_row_per_run(run_dir, report):
     assert ablation.count("<tr>") == 1 + len(rows)
     for row in rows:
         assert f"<td>{row['run']}</td>" in ablation
-        assert f"{row['mean']:.6g}" in ablation
+        assert f"{row['mean']:.3g}" in ablation
 
 
 def test_no_ablation_section_without_ablation_json(run_dir, tmp_path):
@@ -137,15 +138,20 @@ def test_every_text_from_the_run_is_escaped(run_dir, tmp_path):
     assert "a&lt;b&gt;.png" in text
     # the case no longer loads: the page says why and still shows the saved design
     assert "could not be loaded" in text and "no&lt;such&gt;case.py:make" in text
-    assert f"{design['flat'][0]:.6g}" in text
+    assert f"{design['flat'][0]:.3g}" in text
     assert text.count("<script>") == 1  # only the page's own check script
 
 
-def test_without_loading_the_case(run_dir):
+def test_without_loading_the_case(run_dir, tmp_path):
     text = render_report(run_dir, load_case=False)
     assert "could not be loaded (not loaded (load_case=False))" in text
-    assert "θ[0]" in text  # names from design.json's tree
+    assert "<code>theta[0]</code>" in text  # the names summary.json saved
     assert "<th>exogenous parameter</th>" not in text
+    copy = _copy(run_dir, tmp_path)
+    summary = json.loads((copy / "summary.json").read_text())
+    del summary["design_names"]
+    (copy / "summary.json").write_text(json.dumps(summary))
+    assert "<code>θ[0]</code>" in render_report(copy, load_case=False)  # design.json's tree
 
 
 def test_refuses_a_folder_that_is_not_a_run(tmp_path):
@@ -163,6 +169,196 @@ def test_optimization_only_directory(run_dir, tmp_path):
     text = render_report(copy)
     assert "no certificates" in text
     assert len(re.findall(r"<img ", text)) == 1  # the history figure
+
+
+def _article(text: str, label: str) -> str:
+    start = text.index(f'<article class="certificate" id="certificate-{label}">')
+    return text[start : text.index("</article>", start)]
+
+
+def test_design_names_from_the_problem(run_dir, tmp_path):
+    from assay.cases import load_problem
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["design_names"] == list(load_problem("toy").entry_names)
+    copy = _copy(run_dir, tmp_path)
+    summary["design_names"] = ["gain"]
+    (copy / "summary.json").write_text(json.dumps(summary))
+    text = render_report(copy)
+    designs = text[text.index('<section id="designs">') : text.index('<section id="figures">')]
+    assert "<code>gain</code>" in designs and "theta[0]" not in designs
+
+
+def test_worst_runs_table(run_dir, report):
+    _, text = report
+    record = json.loads((run_dir / "worst_runs.json").read_text())
+    assert sorted(record) == ["initial", "optimized"]
+    for label, worst in record.items():
+        certificate = json.loads((run_dir / f"certificate-{label}.json").read_text())
+        every = np.concatenate([certificate["maxima"], certificate["holdout_maxima"]])
+        order = np.argsort(-every, kind="stable")[:5]
+        assert worst["blocks"] == order.tolist() and worst["values"] == every[order].tolist()
+        assert np.shape(worst["exogenous"]["noise"]) == (5, 20)
+        assert worst["figures"] == []  # the toy case has no run_figure hook
+        article = _article(text, label)
+        table = article[article.index("<h4>Worst runs</h4>") : article.index("<h4>Fit diag")]
+        # the scalar name spans both header rows, the 20 noise values are summarized
+        assert '<th rowspan="2"><code>initial_state</code></th>' in table
+        assert '<th colspan="2"><code>noise</code></th><tr><th>rms</th><th>max |·|</th>' in (
+            table.replace("</tr>", "")
+        )
+        rows = re.findall(r"<tr><td.*?</tr>", table)
+        assert len(rows) == 5
+        for row, block, index, value, initial_state, noise in zip(
+            rows,
+            worst["blocks"],
+            worst["runs"],
+            worst["values"],
+            worst["exogenous"]["initial_state"],
+            worst["exogenous"]["noise"],
+            strict=True,
+        ):
+            cells = re.findall(r'<td class="num">([^<]*)</td>', row)
+            rms = float(np.sqrt(np.mean(np.square(noise))))
+            shown = [value, initial_state, rms, float(np.max(np.abs(noise)))]
+            assert cells[1:] == [str(block), str(index)] + [f"{x:.3g}" for x in shown]
+
+
+def test_worst_runs_that_were_not_found_are_named(run_dir, tmp_path):
+    copy = _copy(run_dir, tmp_path)
+    record = json.loads((copy / "worst_runs.json").read_text())
+    record["initial"] = {"error": "blocks <ran> elsewhere"}
+    (copy / "worst_runs.json").write_text(json.dumps(record))
+    (copy / "certificate-optimized.json").unlink()
+    text = render_report(copy)
+    assert "The worst runs were not found: blocks &lt;ran&gt; elsewhere" in _article(
+        text, "initial"
+    )
+    (copy / "worst_runs.json").unlink()
+    assert "worst_runs.json has no worst runs" in render_report(copy)
+
+
+def test_worst_pairs_of_a_sensitivity_certificate(run_dir, tmp_path):
+    import jax
+
+    from assay.cases import load_problem
+    from assay.certify.sampling import slope_maxima
+    from assay.certify.worst import worst_runs
+
+    toy = load_problem("toy")
+    key = jax.random.key(0)
+    nominal = {"noise": np.zeros(20)}
+    sample = slope_maxima(
+        toy, toy.design, key=key, vary=["initial_state"], nominal=nominal, blocks=4, block_size=10
+    )
+    worst = worst_runs(toy, toy.design, key, sample, count=2, nominal=nominal)
+    copy = _copy(run_dir, tmp_path)
+    record = json.loads((copy / "worst_runs.json").read_text())
+    record["initial"] = {**worst.to_dict(), "figures": []}
+    (copy / "worst_runs.json").write_text(json.dumps(record))
+    article = _article(render_report(copy), "initial")
+    table = article[article.index("<h4>Worst runs</h4>") : article.index("<h4>Fit diag")]
+    # a pair is two rows, φ1 and φ2, under one rank, block, pair and slope; only the varied
+    # name is shown
+    assert len(re.findall(r"<tr>", table)) == 1 + 2 * 2
+    assert table.count('<td rowspan="2" class="num">') == 2 * 4
+    assert "φ1: draw " in table and "φ2: draw " in table
+    assert "<code>initial_state</code>" in table and "<code>noise</code>" not in table
+    assert f"{worst.pair_values[0, 1]:.3g}" in table
+
+
+RUN_FIGURE_CASE = """
+from matplotlib.figure import Figure
+
+from assay.cases import toy
+
+
+def make():
+    return toy.problem()
+
+
+def run_figure(problem, design, exogenous):
+    figure = Figure(figsize=(3, 2))
+    figure.add_subplot().plot(exogenous["noise"])
+    return figure
+"""
+
+
+def test_worst_run_figures_from_the_case_hook(run_dir, tmp_path):
+    from assay.cases import load_problem
+    from assay.pipeline import write_worst_runs
+
+    case = tmp_path / "toy_with_runs.py"
+    case.write_text(RUN_FIGURE_CASE)
+    copy = _copy(run_dir, tmp_path)
+    config = RunConfig(**{**SMALL, "case": f"{case}:make"})
+    problem = load_problem(config.case)
+    designs = {"initial": problem.design, "optimized": problem.design}  # the optimized is not
+    write_worst_runs(config, problem, designs, copy)
+    record = json.loads((copy / "worst_runs.json").read_text())
+    assert record["initial"]["figures"] == [f"worst_runs/initial-{r}.png" for r in range(1, 6)]
+    assert (copy / "worst_runs" / "initial-5.png").read_bytes()[:4] == b"\x89PNG"
+    # the optimized certificate is of another design: its store is refused, and that is said
+    assert "belongs to a different run" in record["optimized"]["error"]
+    assert record["initial"] == {
+        **json.loads((run_dir / "worst_runs.json").read_text())["initial"],
+        "figures": record["initial"]["figures"],
+    }
+    text = render_report(copy)
+    initial, optimized = _article(text, "initial"), _article(text, "optimized")
+    assert len(re.findall(r"<img ", initial)) == len(re.findall(r"<img ", optimized)) + 5
+    assert f"worst run 1: block {record['initial']['blocks'][0]}, run " in initial
+    assert "The worst runs were not found" in optimized
+
+
+def test_numbers_have_three_significant_digits(report):
+    _, text = report
+    cells = re.findall(r'<td class="num"[^>]*>([^<]*)</td>', text)
+    assert len(cells) > 100
+    for cell in cells:
+        if re.fullmatch(r"-?\d{1,3}(,\d{3})*", cell):  # a count
+            continue
+        mantissa = re.fullmatch(r"-?(\d+)(?:\.(\d+))?(?:e[+-]\d+)?", cell)
+        assert mantissa, cell
+        digits = (mantissa.group(1) + (mantissa.group(2) or "")).lstrip("0")
+        assert len(digits) <= 3, cell
+
+
+def test_no_row_says_the_same_thing_twice(run_dir, report):
+    from html import escape
+
+    from assay.certify.rules import RULES
+
+    _, text = report
+    design = json.loads((run_dir / "design.json").read_text())
+    assert text.count(design["sha256"]) == 1  # in the provenance table only
+    for table in re.findall(r"<table.*?</table>", text):
+        rows = re.findall(r"<tr>.*?</tr>", table)
+        assert len(rows) == len(set(rows)), table[:200]
+    # no row label twice in a section (in a certificate's article, for the certificates)
+    parts = re.findall(r'<section id="[a-z]+">.*?</section>', text, flags=re.S)
+    parts += re.findall(r"<article.*?</article>", text, flags=re.S)
+    for part in parts:
+        if part.startswith('<section id="certificates">'):
+            continue
+        labels = re.findall(r'<th scope="row">([^<]*)</th>', part)
+        assert len(labels) == len(set(labels)), labels
+    for label in ("initial", "optimized"):
+        article = _article(text, label)
+        certificate = json.loads((run_dir / f"certificate-{label}.json").read_text())
+        for meaning in RULES.values():  # each rule's number has its one line
+            assert article.count(escape(meaning)) == 1, meaning
+        # the threshold model's bound is given once: in the bound table's pot row
+        pot = f"{certificate['bounds']['pot']:.3g}"
+        assert f'<td>bound, pot rule</td><td class="num">{pot}</td>' in article
+        threshold = re.search(r"threshold model</th><td>([^<]*)</td>", article).group(1)
+        assert pot not in threshold and "pot rule" in threshold
+        # the heading gives the kind and the metric; no row repeats them
+        assert '<th scope="row">kind</th>' not in article
+        # the stated rule's line says which number it stated and why
+        reason = escape(certificate["stated"]["reason"])
+        assert f"{escape(RULES['guarded'])}. Here: {reason}" in article
+        assert article.count(reason) == 2  # there and in the statement
 
 
 # --- in a browser -------------------------------------------------------------------------------

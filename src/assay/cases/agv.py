@@ -38,6 +38,7 @@ from assay.distributions import SinglePrecisionNormal
 from assay.problem import DesignProblem
 
 __all__ = [
+    "DESIGN_NAMES",
     "DT",
     "GOAL",
     "INITIAL_COVARIANCE",
@@ -91,6 +92,8 @@ heading has variance 0.1 and each squared range 0.01, as in the code that produc
 """
 INITIAL_DESIGN = np.array([0.5, 0.1, -2.0, 0.0, -0.1, 0.0])
 """The paper's initial design [k_p, v_scale, b1x, b1y, b2x, b2y]."""
+DESIGN_NAMES = ("k_p", "v_scale", "b1x", "b1y", "b2x", "b2y")
+"""The design's entries: the controller's gain and speed scale, then the two beacons' positions."""
 PAPER_OPTIMUM = np.array([2.535, 0.0931, -1.695, -1.0, 0.0, -0.828])
 """The optimized design logged by the authors' original run (mean cost 3.145 there)."""
 LOWER = np.array([-np.inf, -np.inf, -3.0, -1.0, -3.0, -1.0])
@@ -504,6 +507,7 @@ def problem(variant: str = "corrected") -> DesignProblem:
         upper=UPPER,
         metrics={"max_estimation_error": max_estimation_error},
         name=f"agv-{variant}",
+        design_names=DESIGN_NAMES,
     )
 
 
@@ -637,3 +641,40 @@ def figures(
         plot_trajectories(ax, design, true_paths, estimated_paths, variant=variant)
         ax.set_title(f"{label} design: {runs} runs (solid: true, dashed: estimated)")
     return {"trajectories.png": figure}
+
+
+def run_figure(
+    problem: DesignProblem,
+    design: Float[Array, "6"],
+    exogenous: Exogenous,
+    variant: str = "corrected",
+) -> Any:
+    """One run's true and estimated path for given draws (the run pipeline draws a certificate's
+    worst runs with it).
+
+    Args:
+        problem: the AGV problem the design belongs to.
+        design: the design simulated.
+        exogenous: one run's draws, each name without a batch axis (as `problem.simulate`
+            takes them, e.g. `WorstRuns.draws(i)`).
+        variant: the problem's variant.
+
+    Returns:
+        A matplotlib Figure with one panel.
+
+    Example:
+        >>> p = problem()
+        >>> phi = {k: v[0] for k, v in p.sample_exogenous(jax.random.key(0), 1).items()}
+        >>> len(run_figure(p, p.design, phi).axes)  # the panel and its colour bar
+        2
+    """
+    from matplotlib.figure import Figure
+
+    phis = {name: jnp.asarray(value)[None] for name, value in exogenous.items()}
+    true_paths, estimated_paths = trajectories(design, phis, variant)
+    figure = Figure(figsize=(6.5, 3.4), layout="constrained")
+    ax = plot_trajectories(
+        figure.add_subplot(), design, true_paths, estimated_paths, variant=variant
+    )
+    ax.set_title("one run (solid: true path, dashed: estimated)")
+    return figure

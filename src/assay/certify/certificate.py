@@ -31,6 +31,7 @@ import jax
 import numpy as np
 from jaxtyping import Float
 
+from assay._precision import Precision
 from assay._types import Design, Key
 from assay.certify.gev import GEVFit, fit_gev
 from assay.certify.rules import (
@@ -43,7 +44,6 @@ from assay.certify.rules import (
 )
 from assay.certify.sampling import (
     BlockMaxima,
-    Precision,
     ProblemSpec,
     Progress,
     _typed_key,
@@ -162,7 +162,9 @@ class Certificate:
             block-size stability, GEV diagnostic plots' data, a threshold model), by name.
         soundness: one-sided KS tests of the fit against the held-out maxima.
         statement: one sentence saying what the bound means.
-        provenance: design hash, key data, sizes, versions, UTC time and timings.
+        provenance: design hash, the problem's fingerprint (`problem_fingerprint`, its
+            digest, and `problem_fingerprint_parts`; see `assay.fingerprint`), key data,
+            sizes, versions, UTC time and timings.
     """
 
     kind: Literal["worst-case", "sensitivity"]
@@ -753,8 +755,11 @@ def _certificate(
         exceedances=exceedances,
         warnings=check_warnings,
     )
+    fingerprint = sample.problem_fingerprint or {}
     provenance = {
         "design_hash": sample.design_hash,
+        "problem_fingerprint": fingerprint.get("digest"),
+        "problem_fingerprint_parts": fingerprint.get("parts"),
         "key_data": list(sample.key_data),
         "key_impl": str(jax.random.key_impl(key)),
         "fit_key_data": None
@@ -836,7 +841,7 @@ def certify(
     """Certify the worst case of a metric of a design (the paper's Algorithm 1).
 
     Samples `blocks + holdout` block maxima (`block_maxima`, block `b` from `fold_in(key, b)`),
-    fits a GEV to the first `blocks`, bounds them by every rule in `RULES` (the `coherent` one
+    fits a GEV to the first `blocks`, bounds them by every rule in `RULES` (the `guarded` one
     is stated), estimates P(ξ<0), bounds the end point when the tail is credibly bounded
     (P(ξ<0) >= `confidence`), and tests the fit on the `holdout` later blocks (one-sided KS).
 
@@ -864,8 +869,9 @@ def certify(
         problem_spec: `(spec, options)` for `assay.cases.load_problem` that loads `problem`
             (a case name or `"path/file.py:factory"`); a `RayExecutor`'s workers need it.
         precision: `"double"` or `"single"` (simulate in float32: faster, for a simulator
-            that computes in its inputs' precision; see `block_maxima`). Recorded in the
-            certificate's provenance.
+            that computes in its inputs' precision; see `block_maxima`). `"double"` needs
+            JAX's 64-bit mode (`assay.enable_double_precision()`) and a float64 design, and
+            is refused otherwise. Recorded in the certificate's provenance.
         threshold: count the runs above this value among all simulations, with a
             Clopper-Pearson interval (`Certificate.exceedances`); `None` counts those above
             the stated bound.

@@ -11,13 +11,13 @@ block), for peaks-over-threshold fits and exact counts of runs above a threshold
 A simulation whose metric is NaN or ±inf is a *failed simulation*. Failures are counted per block
 and never dropped: a block containing one has maximum `+inf` (and `+inf` among its top values).
 With `nonfinite="error"` (the default) sampling finishes and then raises a `ValueError` that says
-how many failed and where.
+how many failed, in which blocks, and what the first failed runs drew (their block is simulated
+once more to find them: only the counts are kept while sampling).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import logging
 import math
@@ -35,8 +35,11 @@ import numpy as np
 from jax.sharding import AxisType, NamedSharding, PartitionSpec
 from jaxtyping import Float, Int
 
+from assay._precision import Precision, check_precision
 from assay._types import Design, Exogenous, Key
-from assay.problem import DesignProblem
+from assay.fingerprint import design_hash, fingerprint_differences, problem_fingerprint
+from assay.problem import DesignProblem, format_draw
+from assay.problem import check_key as _typed_key
 
 if TYPE_CHECKING:
     from assay.executors import Executor
@@ -53,10 +56,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-Precision = Literal["double", "single"]
-"""How certification simulates: `"double"` runs the simulator on the design and draws as they
-are; `"single"` casts both to float32 first."""
-_PRECISIONS = ("double", "single")
 
 Progress = Callable[[int, int], Any]
 """`progress(done_simulations, total_simulations)`, called once before the first chunk (with the
@@ -104,6 +103,8 @@ class BlockMaxima:
         executor: where the blocks ran (`Executor.describe()`, e.g. `"local"`).
         precision: `"double"` or `"single"`, as the blocks were simulated.
         timings: seconds: `"sampling"` (this call) and `"first_chunk"` (includes compilation).
+        problem_fingerprint: `assay.fingerprint.problem_fingerprint` of the problem simulated
+            (for slopes, with the names that do not vary frozen), `{"digest", "parts"}`.
     """
 
     kind: Literal["worst-case", "sensitivity"]
@@ -123,6 +124,7 @@ class BlockMaxima:
     executor: str = "local"
     precision: Precision = "double"
     timings: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    problem_fingerprint: Mapping[str, Any] | None = None
 
     @property
     def blocks(self) -> int:
@@ -178,17 +180,6 @@ class BlockMaxima:
         return count, exact
 
 
-def design_hash(problem: DesignProblem, design: Design) -> str:
-    """The sha256 hex digest of a design's flat float64 bytes (its identity in provenance).
-
-    Example:
-        >>> len(design_hash(toy_problem, jnp.array([1.0])))
-        64
-    """
-    flat = np.asarray(problem.flatten(design), dtype=np.float64)
-    return hashlib.sha256(np.ascontiguousarray(flat).tobytes()).hexdigest()
-
-
 # --- argument checks ----------------------------------------------------------------------------
 
 
@@ -198,31 +189,8 @@ def _check_count(name: str, value: Any, minimum: int) -> int:
     return int(value)
 
 
-def _typed_key(key: Any) -> jax.Array:
-    if key is None:
-        raise ValueError("key is required: pass jax.random.key(seed); assay never defaults a key")
-    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
-    if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        if key.dtype != jnp.uint32 or key.shape != (2,):
-            raise ValueError(
-                f"key must be a single JAX key (jax.random.key(seed)), got dtype {key.dtype} "
-                f"and shape {key.shape}"
-            )
-        key = jax.random.wrap_key_data(key)
-    if key.shape != ():
-        raise ValueError(f"key must be a single key, got a key array of shape {key.shape}")
-    return key
-
-
 def _key_data(key: jax.Array) -> tuple[int, ...]:
     return tuple(int(x) for x in np.asarray(jax.random.key_data(key)).ravel())
-
-
-def _check_precision(precision: Any) -> None:
-    if precision not in _PRECISIONS:
-        raise ValueError(
-            f'precision must be "double" or "single" (float32 simulation), got {precision!r}'
-        )
 
 
 def _check_nonfinite(nonfinite: str) -> None:
@@ -540,12 +508,11 @@ def _read_store(
         ) from None
     different = sorted(k for k in set(stored) | set(identity) if stored.get(k) != identity.get(k))
     if different:
-        details = "; ".join(
-            f"{k}: stored {stored.get(k)!r}, requested {identity.get(k)!r}" for k in different
-        )
+        details = "; ".join(_store_difference(k, stored.get(k), identity.get(k)) for k in different)
         raise ValueError(
             f"store {str(path)!r} belongs to a different run ({details}); "
-            "give a new store path for this design, key, metric and block size"
+            "give a new store path for this problem, design, key, metric and block size, or "
+            "delete it (its blocks are then simulated again)"
         )
     if top is None or top.shape != (maxima.shape[0], top_values):
         found = "no top values" if top is None else f"top values of shape {top.shape}"
@@ -556,6 +523,16 @@ def _read_store(
             "pass another store="
         )
     return start, maxima, failures, top
+
+
+def _store_difference(name: str, stored: Any, requested: Any) -> str:
+    """One entry of a store's identity that differs from the run's, in words."""
+    if name != "problem":
+        return f"{name}: stored {stored!r}, requested {requested!r}"
+    if not isinstance(stored, Mapping):
+        return "it was written without a problem fingerprint, by an older assay"
+    differences = fingerprint_differences(stored, requested, "the store", "this problem")
+    return f"another problem: {'; '.join(differences)}"
 
 
 def _write_store(
@@ -616,7 +593,7 @@ def _run(
     if chunk_blocks is not None:
         chunk_blocks = _check_count("chunk_blocks", chunk_blocks, 1)
     _check_nonfinite(nonfinite)
-    _check_precision(job.precision)
+    check_precision(job.precision, design)
     if progress is not None and not callable(progress):
         raise ValueError(f"progress must be a callable(done, total) or None, got {progress!r}")
     if executor is not None and not callable(getattr(executor, "run_blocks", None)):
@@ -628,6 +605,7 @@ def _run(
     problem.metric(metric)
     key = _typed_key(key)
     digest = design_hash(problem, design)
+    fingerprint = problem_fingerprint(problem)
     key_data = _key_data(key)
     devices = len(jax.devices()) if executor is None else executor.devices
     per_block = block_size * draws_per_sample
@@ -645,6 +623,7 @@ def _run(
         "design_hash": digest,
         "key_data": list(key_data),
         "key_impl": str(jax.random.key_impl(key)),
+        "problem": fingerprint,
         **identity_extra,
     }
     if job.precision != "double":
@@ -753,6 +732,7 @@ def _run(
         executor="local" if executor is None else executor.describe(),
         precision=job.precision,
         timings={"sampling": elapsed, "first_chunk": first_chunk},
+        problem_fingerprint=fingerprint,
     )
     if result.total_failures and nonfinite == "error":
         failed = result.failed_blocks
@@ -760,10 +740,53 @@ def _run(
         what = "samples (pairs of simulations)" if kind == "sensitivity" else "simulations"
         raise ValueError(
             f"{result.total_failures} of {blocks * block_size} {what} gave a non-finite "
-            f"{metric!r} (NaN or inf) in {len(failed)} blocks: {shown}; fix the simulator, or "
-            "pass nonfinite='inf' to count them as +inf (the bound is then infinite)"
+            f"{metric!r} (NaN or inf) in {len(failed)} blocks: {shown}; "
+            f"{_failed_draws(problem, job, layout, design, key, failed[0])}fix the simulator, "
+            "or pass nonfinite='inf' to count them as +inf (the bound is then infinite)"
         )
     return result
+
+
+_SHOWN_FAILURES = 3
+"""Failed runs whose draws the non-finite error quotes."""
+
+
+def _failed_draws(
+    problem: DesignProblem,
+    job: BlockJob,
+    layout: Layout,
+    design: Design,
+    key: jax.Array,
+    block: int,
+) -> str:
+    """The draws of the first failed runs of `block`, for the non-finite error.
+
+    Only the failure counts are kept while sampling, so this recomputes the one block (its
+    draws from `fold_in(key, block)`, as every block's) to find which runs failed.
+    """
+    block_key = jax.random.fold_in(key, block)
+    values = job.values(problem, Layout(inner=layout.inner, group=1))
+    samples = np.asarray(jax.jit(values)(design, block_key[None]))[0]
+    runs = np.flatnonzero(~np.isfinite(samples))[:_SHOWN_FAILURES].tolist()
+    if not runs:
+        return ""
+    size = job.block_size * job.draws_per_sample
+    phis = problem.sample_exogenous(block_key, size)
+    names = problem.varying
+    if job.kind == "sensitivity":
+        shown = "; ".join(
+            f"pair {r} drew ({format_draw(phis, r, names)}) and "
+            f"({format_draw(phis, job.block_size + r, names)})"
+            for r in runs
+        )
+        where = f"pair r is draws r and {job.block_size} + r"
+    else:
+        shown = "; ".join(f"run {r} drew {format_draw(phis, r, names)}" for r in runs)
+        where = "run r is draw r"
+    return (
+        f"in block {block}, {shown} ({where} of "
+        f"problem.sample_exogenous(jax.random.fold_in(key, {block}), {size})); "
+    )
 
 
 # --- Algorithm 1 --------------------------------------------------------------------------------
@@ -806,12 +829,14 @@ def block_maxima(
         chunk_blocks: blocks per jitted call; `None` picks one so that a chunk's traces and
             draws stay near 256 MiB (larger blocks are evaluated in pieces).
         nonfinite: what a NaN/inf metric (a failed simulation) does: `"error"` raises a
-            `ValueError` after sampling; `"inf"` counts it as `+inf` (the block maximum is inf).
+            `ValueError` after sampling, quoting the exogenous draws of the first failed runs;
+            `"inf"` counts it as `+inf` (the block maximum is inf).
         store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima and
             top values are saved atomically after every chunk; a later call with the same store
-            resumes at the first missing block. A store of another design, key, metric, block
-            size or precision is an error, and so is one written by an older assay without the
-            top values (delete it or pass another store).
+            resumes at the first missing block. A store of another problem (its fingerprint,
+            `assay.fingerprint`), design, key, metric, block size or precision is an error, and
+            so is one written by an older assay without the top values or the fingerprint
+            (delete it or pass another store).
         progress: `progress(done_simulations, total_simulations)`, called before the first chunk
             and after each chunk.
         executor: where the chunks run: `None` (this process, the block axis sharded over its

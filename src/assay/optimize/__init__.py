@@ -15,6 +15,7 @@ import numpy as np
 
 from assay._sharding import shard_batch
 from assay._types import Key
+from assay.fingerprint import problem_fingerprint
 from assay.objective import GRADIENTS, make_value_and_grad
 from assay.optimize.evaluator import Evaluator, NonFiniteObjectiveError
 from assay.optimize.optax import METHODS as OPTAX_METHODS
@@ -22,7 +23,7 @@ from assay.optimize.optax import run_adam
 from assay.optimize.result import IterationRecord, OptimizeResult
 from assay.optimize.scipy import METHODS as SCIPY_METHODS
 from assay.optimize.scipy import automatic_scale, run_scipy
-from assay.problem import DesignProblem
+from assay.problem import DesignProblem, check_key
 
 __all__ = [
     "METHODS",
@@ -64,7 +65,7 @@ def optimize(
 
     Args:
         problem: the design problem.
-        key: the random key the sample set is drawn from.
+        key: the random key the sample set is drawn from (`jax.random.key(seed)`).
         samples: the number N of exogenous draws in the sample set.
         variance_weight: λ >= 0, the weight of the unbiased variance.
         method: "L-BFGS-B" (box bounds), "SLSQP" or "trust-constr" (box bounds and
@@ -107,6 +108,7 @@ def optimize(
     """
     started = time.perf_counter()
     _check_arguments(problem, samples, variance_weight, method, gradient, max_iterations, resample)
+    key = check_key(key)
     if scale not in ("auto", None):
         raise ValueError(f'scale must be "auto" or None, got {scale!r}')
     x0 = np.asarray(problem.flatten(problem.design), dtype=np.float64)
@@ -134,6 +136,9 @@ def optimize(
         "max_iterations": int(max_iterations),
         "tolerance": tolerance,
         "scale": scale if method in SCIPY_METHODS else None,
+        # What the objective computes in: the design's dtype (float32 unless JAX's 64-bit
+        # mode was on when it was made).
+        "precision": "double" if problem.flatten(problem.design).dtype == np.float64 else "single",
     }
     function = make_value_and_grad(problem, variance_weight, gradient, chunk_size)
     evaluator = Evaluator(
@@ -143,6 +148,8 @@ def optimize(
         {k: v for k, v in settings.items() if k != "max_iterations"},
         checkpoint,
         _per_sample_gradients(problem),
+        problem.entry_names,
+        fingerprint=problem_fingerprint(problem),
     )
     history: list[IterationRecord] = []
 

@@ -12,7 +12,7 @@ import dataclasses
 import json
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +22,14 @@ import numpy as np
 
 from assay._io import atomic_write_npz
 from assay._types import Exogenous
+from assay.fingerprint import fingerprint_differences
+from assay.problem import format_draw, format_entries
 
 logger = logging.getLogger(__name__)
+
+
+_SHOWN_SAMPLES = 3
+"""Failing samples whose draws the non-finite error quotes."""
 
 
 class NonFiniteObjectiveError(ValueError):
@@ -54,6 +60,10 @@ class Evaluator:
         checkpoint: where the log is saved (None: nowhere).
         diagnose: `(flat_design, phis) -> per-sample gradients`, used only to explain a
             non-finite gradient.
+        entry_names: a name per flat design entry (`DesignProblem.entry_names`), for errors.
+        fingerprint: the problem's fingerprint (`assay.fingerprint.problem_fingerprint`),
+            saved with the settings: a checkpoint of another problem, or one saved without a
+            fingerprint, is then refused, saying what differs. `None` saves and checks none.
     """
 
     def __init__(
@@ -64,12 +74,16 @@ class Evaluator:
         settings: dict[str, Any],
         checkpoint: str | Path | None,
         diagnose: Callable[..., Any],
+        entry_names: Sequence[str] = (),
+        *,
+        fingerprint: Mapping[str, Any] | None = None,
     ) -> None:
         self._phis_for_step = phis_for_step
         self._dtype = example_design.dtype
-        self._settings = settings
+        self._settings = settings if fingerprint is None else {**settings, "problem": fingerprint}
         self._checkpoint = Path(checkpoint) if checkpoint is not None else None
         self._diagnose = diagnose
+        self._entry_names = tuple(entry_names)
         self.iteration = 0
         self.log: list[Evaluation] = []
         self.replay: list[Evaluation] = []
@@ -81,7 +95,7 @@ class Evaluator:
         self._compiled = jax.jit(function).lower(jnp.asarray(example_design), phis).compile()
         self.compile_time = time.perf_counter() - start
         if self._checkpoint is not None and self._checkpoint.exists():
-            self.replay = _load_log(self._checkpoint, settings)
+            self.replay = _load_log(self._checkpoint, self._settings)
             logger.info("resuming from %s: %d evaluations to replay", checkpoint, len(self.replay))
 
     def __call__(self, flat: np.ndarray, step: int = 0) -> Evaluation:
@@ -153,17 +167,32 @@ class Evaluator:
         costs: np.ndarray,
         evaluation: Evaluation,
     ) -> None:
-        bad_costs = np.flatnonzero(~np.isfinite(costs))
-        if bad_costs.size:
-            what = f"the cost is non-finite for samples {bad_costs[:20].tolist()}"
+        names = self._entry_names or tuple(f"theta[{i}]" for i in range(flat.size))
+        samples = np.flatnonzero(~np.isfinite(costs))
+        if samples.size:
+            what = f"the cost is non-finite for {samples.size} samples"
         else:
-            per_sample = np.asarray(self._diagnose(design, phis))
-            bad = np.flatnonzero(~np.all(np.isfinite(per_sample), axis=1))
-            what = f"the gradient is non-finite for samples {bad[:20].tolist()}"
+            bad = ~np.isfinite(np.asarray(self._diagnose(design, phis)))
+            samples = np.flatnonzero(bad.any(axis=1))
+            entries = [names[i] for i in np.flatnonzero(bad.any(axis=0))]
+            what = (
+                f"the gradient is non-finite for {samples.size} samples, in "
+                + ", ".join(entries[:12])
+                + (" ..." if len(entries) > 12 else "")
+            )
+        if samples.size:
+            listed = ", ".join(str(i) for i in samples[:20]) + (" ..." if samples.size > 20 else "")
+            draws = "; ".join(
+                f"sample {i}: {format_draw(phis, i)}" for i in samples[:_SHOWN_SAMPLES]
+            )
+            what += f" ({listed}); the first ones' draws: {draws}"
+        else:
+            what = "every sample's cost and gradient are finite, their mean or variance is not"
         self.save()
         raise NonFiniteObjectiveError(
             f"non-finite objective at iteration {self.iteration} (evaluation {len(self.log)}): "
-            f"{what}; objective {evaluation.objective}, design {flat.tolist()}. "
+            f"{what}. Objective {evaluation.objective}, design "
+            f"{format_entries(names, flat, limit=24)}. "
             "Check the simulator for divisions by zero or unbounded states at this design, "
             "or tighten the bounds."
         )
@@ -181,10 +210,22 @@ def _load_log(path: Path, settings: dict[str, Any]) -> list[Evaluation]:
             f"cannot read checkpoint {path}: {error}; delete it to start afresh"
         ) from None
     expected = json.loads(json.dumps(settings, sort_keys=True))
+    if "problem" not in expected:  # a caller without a fingerprint checks none
+        saved.pop("problem", None)
     if saved != expected:
         differ = sorted(k for k in set(saved) | set(expected) if saved.get(k) != expected.get(k))
+        what = f"different {', '.join(k for k in differ if k != 'problem')}"
+        if "problem" in differ:
+            if not isinstance(saved.get("problem"), Mapping):
+                problem = "it was saved without a problem fingerprint, by an older assay"
+            else:
+                found = fingerprint_differences(
+                    saved["problem"], expected["problem"], "the checkpoint", "this problem"
+                )
+                problem = f"another problem: {'; '.join(found)}"
+            what = problem if differ == ["problem"] else f"{what}; {problem}"
         raise ValueError(
-            f"checkpoint {path} belongs to another run (different {', '.join(differ)}); "
+            f"checkpoint {path} belongs to another run ({what}); "
             "use another checkpoint path or delete it"
         )
     return [

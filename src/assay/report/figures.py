@@ -15,6 +15,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from assay.certify.certificate import _number
 from assay.certify.gev import gev_cdf
 
 if TYPE_CHECKING:
@@ -40,11 +41,35 @@ def _finite(values: np.ndarray) -> np.ndarray:
     return values[np.isfinite(values)]
 
 
-def _grid(certificate: Certificate, extra: float = 0.15) -> np.ndarray:
+_OFF_SCALE = 2.0
+"""A stated bound more than this many times the maxima's range above the largest maximum is
+not drawn to scale (the maxima would be a sliver at the left): the legend and a note at the
+right edge give its value instead."""
+
+
+def _range(certificate: Certificate) -> tuple[float, float]:
+    """The smallest and largest finite block maximum, fitted and held out."""
     values = np.concatenate([_finite(certificate.maxima), _finite(certificate.holdout_maxima)])
-    if certificate.bound is not None and math.isfinite(certificate.bound):
-        values = np.append(values, certificate.bound)
-    low, high = float(values.min()), float(values.max())
+    if not values.size:
+        return 0.0, 1.0
+    return float(values.min()), float(values.max())
+
+
+def _bound_in_view(certificate: Certificate) -> bool:
+    """Whether the stated bound is finite and near enough the maxima to be drawn to scale."""
+    bound = certificate.bound
+    if bound is None or not math.isfinite(bound):
+        return False
+    low, high = _range(certificate)
+    span = high - low if high > low else max(abs(high), 1.0)
+    return bound <= high + _OFF_SCALE * span
+
+
+def _grid(certificate: Certificate, extra: float = 0.15) -> np.ndarray:
+    low, high = _range(certificate)
+    bound = certificate.bound
+    if bound is not None and _bound_in_view(certificate):
+        low, high = min(low, bound), max(high, bound)
     span = high - low if high > low else max(abs(high), 1.0)
     return np.linspace(low - extra * span, high + extra * span, 400)
 
@@ -74,6 +99,30 @@ def _no_fit_note(ax: Axes, certificate: Certificate) -> None:
         f"no GEV fit: {certificate.failures:,} failed simulations",
         transform=ax.transAxes,
         va="top",
+    )
+
+
+def _stated_bound(
+    ax: Axes, certificate: Certificate, color: str = "tab:red", prefix: str = ""
+) -> None:
+    """The stated bound as a dashed line labelled with its value; one too far above the maxima
+    (`_OFF_SCALE`) is named in the legend and at the right edge instead; none if infinite."""
+    bound = certificate.bound
+    if bound is None or not math.isfinite(bound):
+        return
+    label = f"{prefix}stated bound {_number(bound)}"
+    if _bound_in_view(certificate):
+        ax.axvline(bound, color=color, linestyle="--", label=label)
+        return
+    ax.plot([], [], color=color, linestyle="--", label=f"{label} (off the scale, right)")
+    ax.annotate(
+        f"{label} →",
+        xy=(0.99, 0.5),
+        xycoords="axes fraction",
+        ha="right",
+        va="center",
+        color=color,
+        fontsize="small",
     )
 
 
@@ -135,8 +184,7 @@ def plot_certificate_cdf(certificate: Certificate, ax: Axes | None = None) -> Fi
         ax.plot(grid, fit.cdf(grid), color="tab:blue", label=f"fitted GEV ({fit.method})")
     else:
         _no_fit_note(ax, certificate)
-    if certificate.bound is not None and math.isfinite(certificate.bound):
-        ax.axvline(certificate.bound, color="tab:red", linestyle="--", label="bound")
+    _stated_bound(ax, certificate)
     ax.set_xlabel(_xlabel(certificate))
     ax.set_ylabel("P(block maximum ≤ x)")
     ax.set_ylim(-0.02, 1.02)
@@ -166,8 +214,7 @@ def plot_certificate_histogram(certificate: Certificate, ax: Axes | None = None)
         ax.plot(grid, np.exp(certificate.fit.logpdf(grid)), color="tab:blue", label="fitted GEV")
     else:
         _no_fit_note(ax, certificate)
-    if certificate.bound is not None and math.isfinite(certificate.bound):
-        ax.axvline(certificate.bound, color="tab:red", linestyle="--", label="bound")
+    _stated_bound(ax, certificate)
     ax.set_xlabel(_xlabel(certificate))
     ax.set_ylabel("density")
     ax.legend(loc="upper right", fontsize="small")
@@ -202,13 +249,7 @@ def plot_cdf_comparison(certificates: Mapping[str, Certificate], ax: Axes | None
         if certificate.fit is not None:
             grid = _grid(certificate)
             ax.plot(grid, certificate.fit.cdf(grid), color=color, label=f"{label}: fitted GEV")
-        if certificate.bound is not None and math.isfinite(certificate.bound):
-            ax.axvline(
-                certificate.bound,
-                color=color,
-                linestyle="--",
-                label=f"{label}: bound {certificate.bound:.3g}",
-            )
+        _stated_bound(ax, certificate, color=color, prefix=f"{label}: ")
     first = next(iter(certificates.values()))
     ax.set_xlabel(_xlabel(first))
     ax.set_ylabel("P(block maximum ≤ x)")

@@ -1,12 +1,13 @@
 """A run directory as one self-contained HTML page: `write_report(run_dir)` writes `report.html`.
 
 The page is built from the files a run saved (config.toml, design.json, history.csv,
-optimize.json, certificate-*.json, summary.json, ablation.json, figures/*.png) and runs no
-simulation. Figures are embedded as base64 PNG, so the file can be mailed or archived alone.
-Every piece of text from the run is escaped. When the case can be loaded (`load_problem`), the
-page also lists the design's bounds and structure, the exogenous distributions and the
-simulator and cost; a case that cannot be loaded is named with the reason, and the rest of the
-page is unchanged.
+optimize.json, certificate-*.json, summary.json, worst_runs.json, ablation.json, figures/*.png,
+worst_runs/*.png) and runs no simulation. Figures are embedded as base64 PNG, so the file can
+be mailed or archived alone. Every piece of text from the run is escaped. When the case can be
+loaded (`load_problem`), the page also lists the design's bounds and structure, the exogenous
+distributions and the simulator and cost; a case that cannot be loaded is named with the
+reason, and the rest of the page is unchanged. Numbers are written as the certificate writes
+them (three significant digits), design entries by their names (`DesignProblem.entry_names`).
 
 Opening the page with `?check` in its address (`report.html?check`) runs a small script that
 writes, into the element `#assay-check`, a JSON record of whether every image loaded and whether
@@ -129,6 +130,7 @@ class _Run:
         self.optimize = self._json("optimize.json")
         self.summary = self._json("summary.json")
         self.ablation = self._json("ablation.json")
+        self.worst = self._json("worst_runs.json")
         self.history = self._history()
         self.certificates: dict[str, Certificate] = {}
         names = sorted(
@@ -201,7 +203,11 @@ class _Run:
     def flat(self, which: str) -> np.ndarray | None:
         """The flat initial or optimized design, from the run's files (else the loaded case)."""
         if which == "optimized":
-            values = (self.design or {}).get("flat")
+            # `entries` (by name, in flat order) is what assay reads; `flat` in older files.
+            entries = (self.design or {}).get("entries")
+            values: Any = list(entries.values()) if isinstance(entries, dict) else None
+            if values is None:
+                values = (self.design or {}).get("flat")
         else:
             values = (self.design or {}).get("initial_flat")
             if values is None:
@@ -216,9 +222,13 @@ class _Run:
             return None
 
     def parameter_names(self, size: int) -> list[str]:
-        """One label per flat design entry: from the loaded case, else design.json's tree."""
+        """One label per flat design entry: the names summary.json saved
+        (`DesignProblem.entry_names`), else the loaded case's, else design.json's tree."""
+        saved = (self.summary or {}).get("design_names")
+        if isinstance(saved, list) and len(saved) == size:
+            return [str(name) for name in saved]
         if self.problem is not None and self.problem.size == size:
-            return _problem_names(self.problem)
+            return list(self.problem.entry_names)
         names = list(_json_names((self.design or {}).get("design"), "θ"))
         if len(names) == size:
             return names
@@ -236,20 +246,6 @@ def _read_text(path: Path) -> str | None:
         return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return None
-
-
-def _problem_names(problem: Any) -> list[str]:
-    import jax
-
-    names = []
-    for path, leaf in jax.tree_util.tree_flatten_with_path(problem.design)[0]:
-        prefix = "θ" + jax.tree_util.keystr(path)
-        shape = np.shape(leaf)
-        if shape == ():
-            names.append(prefix)
-        else:
-            names.extend(prefix + "".join(f"[{i}]" for i in index) for index in np.ndindex(shape))
-    return names
 
 
 def _json_names(value: Any, prefix: str) -> Iterable[str]:
@@ -272,22 +268,35 @@ def _e(value: Any) -> str:
 
 
 def _num(value: Any) -> str:
-    """A number as a person reads it: 6 significant digits, ∞ for infinities, n/a for none."""
+    """A number as the certificate writes it (`certificate._number`: 3 significant digits,
+    "infinite"), a count with thousands separators, n/a for none, yes/no for a flag."""
+    from assay.certify.certificate import _number
+
     if value is None:
         return "n/a"
-    if isinstance(value, bool):
+    if isinstance(value, bool | np.bool_):
         return "yes" if value else "no"
-    if isinstance(value, int):
-        return f"{value:,}"
+    if isinstance(value, int | np.integer):
+        return f"{int(value):,}"
     try:
         x = float(value)
     except (TypeError, ValueError):
         return str(value)
-    if math.isnan(x):
-        return "NaN"
-    if math.isinf(x):
-        return "∞" if x > 0 else "−∞"
-    return f"{x:.6g}"
+    return "NaN" if math.isnan(x) else _number(x)
+
+
+def _compact(value: Any) -> str:
+    """A JSON value as short text, its numbers through `_num` (integers without separators:
+    key data and indices)."""
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{k}: {_compact(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_compact(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        return str(int(value))
+    return _num(value)
 
 
 def _cell(value: Any) -> str:
@@ -298,7 +307,7 @@ def _cell(value: Any) -> str:
     if isinstance(value, _Raw):
         return f"<td>{value.html}</td>"
     if isinstance(value, list | tuple | dict):
-        return f"<td><code>{_e(json.dumps(value, ensure_ascii=False))}</code></td>"
+        return f"<td><code>{_e(_compact(value))}</code></td>"
     return f"<td>{_e(value)}</td>"
 
 
@@ -491,24 +500,23 @@ def _optimization_section(run: _Run) -> str:
     if record is None:
         return _note("No optimize.json in this run directory.")
     initial, optimized = record.get("initial") or {}, record.get("optimized") or {}
+    # The summary's table already gives the mean and variance of each design.
+    columns = [("objective", "objective")]
+    if not all(k in ((run.summary or {}).get("optimized") or {}) for k in ("mean", "variance")):
+        columns += [("mean", "mean cost"), ("variance", "variance")]
     parts.append(
         _table(
-            ["", "objective", "mean cost", "variance"],
+            ["", *(title for _, title in columns)],
             [
-                ("initial", initial.get("objective"), initial.get("mean"), initial.get("variance")),
-                (
-                    "optimized",
-                    optimized.get("objective"),
-                    optimized.get("mean"),
-                    optimized.get("variance"),
-                ),
+                (label, *(values.get(key) for key, _ in columns))
+                for label, values in (("initial", initial), ("optimized", optimized))
             ],
         )
     )
     timings = record.get("timings") or {}
     settings = dict(record.get("settings") or {})
-    settings.pop("initial_design", None)
-    settings.pop("key", None)
+    for shown in ("initial_design", "key", "method", "gradient"):  # shown above or elsewhere
+        settings.pop(shown, None)
     parts.append(
         _pairs(
             [
@@ -591,7 +599,8 @@ def _designs_section(run: _Run) -> str:
     if initial is None:
         parts.append(_note("The initial design was not saved and the case could not be loaded."))
     sha = (run.design or {}).get("sha256")
-    if sha:
+    certified = {c.provenance.get("design_hash") for c in run.certificates.values()}
+    if sha and sha not in certified:  # else the provenance table gives it
         parts.append(f"<p>Optimized design sha256: <code>{_e(sha)}</code></p>")
     return "\n".join(parts)
 
@@ -599,6 +608,8 @@ def _designs_section(run: _Run) -> str:
 def _figures_section(run: _Run) -> str:
     folder = run.folder / "figures"
     pictures = sorted(folder.glob("*.png")) if folder.is_dir() else []
+    if "sensitivity" in run.certificates:  # its certificate below draws the same CDF
+        pictures = [p for p in pictures if p.name != "sensitivity-cdf.png"]
     if not pictures:
         return _note("No figures were saved (figures/*.png).")
     return (
@@ -612,15 +623,16 @@ def _certificates_section(run: _Run) -> str:
     if not run.certificates:
         return _note("No certificate-*.json in this run directory.")
     return "\n".join(
-        _certificate_block(label, certificate) for label, certificate in run.certificates.items()
+        _certificate_block(run, label, certificate)
+        for label, certificate in run.certificates.items()
     )
 
 
-def _certificate_block(label: str, certificate: Any) -> str:
+def _certificate_block(run: _Run, label: str, certificate: Any) -> str:
     parts = [f'<article class="certificate" id="certificate-{_e(label)}">']
     parts.append(f"<h3>{_e(label)} ({_e(certificate.kind)}, metric {_e(certificate.metric)})</h3>")
     parts.append(f'<p class="statement">{_e(certificate.statement)}</p>')
-    rows: list[tuple[str, Any]] = [("kind", certificate.kind), ("metric", certificate.metric)]
+    rows: list[tuple[str, Any]] = []  # the heading gives the kind and the metric
     if certificate.vary is not None:
         rows.append(("varied exogenous names", ", ".join(certificate.vary)))
     rows += [
@@ -640,17 +652,23 @@ def _certificate_block(label: str, certificate: Any) -> str:
             ("P(ξ < 0)", certificate.prob_bounded),
         ]
     parts.append(_pairs(rows))
-    bound_rows = [(name, value, meaning) for name, value, meaning in certificate.bound_rows()]
-    parts.append(_table(["bound", "value", "what the number is"], bound_rows))
-    facts: list[tuple[str, Any]] = []
-    if certificate.stated is not None:
-        facts.append(("why this bound is stated", certificate.stated.reason))
+    parts.append(_table(["bound", "value", "what the number is"], _bound_rows(certificate)))
     if certificate.exceedances is not None:
         units = "pairs" if certificate.kind == "sensitivity" else "runs"
-        facts.append(("runs above the threshold", certificate.exceedances.sentence(units)))
-    if facts:
-        parts.append(_pairs(facts))
-    parts.append(_figure(_certificate_png(certificate), f"CDF of the {label} block maxima"))
+        parts.append(
+            _pairs([("runs above the threshold", certificate.exceedances.sentence(units))])
+        )
+    parts.append(
+        '<div class="gallery">'
+        + _figure(_certificate_png(certificate), f"CDF of the {label} block maxima")
+        + _figure(
+            _histogram_png(certificate),
+            f"histogram of the {label} block maxima, with the fitted GEV density and the "
+            "stated bound",
+        )
+        + "</div>"
+    )
+    parts.extend(_worst_runs(run, label, certificate))
     parts.append("<h4>Fit diagnostics</h4>")
     if fit is None:
         parts.append(_note("No GEV was fitted (failed simulations make every bound infinite)."))
@@ -734,12 +752,11 @@ def _checks(certificate: Any) -> list[str]:
     pot = checks.get("pot")
     if pot and "error" not in pot:
         fit = POTFit.from_dict(pot["fit"])
-        bound = pot["bound"]
-        rows.append(
+        rows.append(  # its bound is the table's pot rule row
             (
                 "threshold model",
                 f"{fit.exceedances:,} runs above u = {_num(fit.threshold)}; GPD ξ = "
-                f"{_num(fit.xi)}; bound {_num(bound['value'])} ({bound['method']})",
+                f"{_num(fit.xi)}; its bound is the pot rule's, by {pot['bound']['method']}",
             )
         )
         parts.append(
@@ -755,10 +772,142 @@ def _checks(certificate: Any) -> list[str]:
     return parts
 
 
+def _bound_rows(certificate: Any) -> list[tuple[str, Any, str]]:
+    """`Certificate.bound_rows()` (each rule's number with the registry's line saying what it
+    is); the stated rule's line also says which number it stated here and why."""
+    from assay.certify.rules import STATED_RULE
+
+    rows = []
+    stated = f"bound, {STATED_RULE} rule (stated)"
+    for name, value, meaning in certificate.bound_rows():
+        if name == stated and certificate.stated is not None:
+            meaning = f"{meaning}. Here: {certificate.stated.reason}"
+        rows.append((name, value, meaning))
+    return rows
+
+
 def _certificate_png(certificate: Any) -> bytes:
     from assay.report.figures import plot_certificate_cdf
 
     return _figure_png(plot_certificate_cdf(certificate))
+
+
+def _histogram_png(certificate: Any) -> bytes:
+    from assay.report.figures import plot_certificate_histogram
+
+    return _figure_png(plot_certificate_histogram(certificate))
+
+
+_SHOWN_VALUES = 4
+"""An exogenous name with at most this many values per run is shown value by value in the
+worst-runs table; a longer one by its root mean square and largest magnitude."""
+
+
+def _worst_runs(run: _Run, label: str, certificate: Any) -> list[str]:
+    """The worst runs' table and figures (from worst_runs.json and worst_runs/*.png)."""
+    from assay.certify.worst import WorstRuns
+
+    parts = ["<h4>Worst runs</h4>"]
+    record = (run.worst or {}).get(label) if isinstance(run.worst, Mapping) else None
+    if not isinstance(record, Mapping):
+        parts.append(_note("worst_runs.json has no worst runs of this certificate."))
+        return parts
+    if "error" in record:
+        parts.append(_note(f"The worst runs were not found: {record['error']}", "warning"))
+        return parts
+    try:
+        worst = WorstRuns.from_dict(record)
+    except (KeyError, TypeError, ValueError) as error:
+        parts.append(_note(f"worst_runs.json could not be read for {label}: {error}", "warning"))
+        return parts
+    parts.append(_worst_table(worst))
+    pictures = []
+    for rank, name in enumerate(record.get("figures") or [], start=1):
+        path = run.folder / "worst_runs" / Path(str(name)).name
+        if rank <= worst.count and path.is_file():
+            index = rank - 1
+            pictures.append(
+                _figure(
+                    path.read_bytes(),
+                    f"worst run {rank}: block {worst.blocks[index]}, run "
+                    f"{worst.runs[index]}, {worst.metric} = {_num(worst.values[index])}",
+                )
+            )
+    if pictures:
+        parts.append('<div class="gallery">' + "".join(pictures) + "</div>")
+    return parts
+
+
+def _draw_columns(values: np.ndarray) -> tuple[list[str], Any]:
+    """Sub-column titles for one name's draws (axis 0: one entry per table row) and a function
+    from one row's draws to its cells: each value, or the root mean square and largest
+    magnitude of more than `_SHOWN_VALUES` values."""
+    shape = values.shape[1:]
+    if int(np.prod(shape)) <= _SHOWN_VALUES:
+        titles = [f"[{','.join(map(str, i))}]" for i in np.ndindex(*shape)] if shape else []
+        return titles, lambda row: [float(x) for x in np.ravel(row)]
+    return ["rms", "max |·|"], lambda row: [
+        float(np.sqrt(np.mean(np.square(row)))),
+        float(np.max(np.abs(row))),
+    ]
+
+
+def _spanned(value: Any, rows: int) -> str:
+    """`_cell(value)` spanning `rows` table rows."""
+    return _cell(value).replace("<td", f'<td rowspan="{rows}"', 1) if rows > 1 else _cell(value)
+
+
+def _worst_table(worst: Any) -> str:
+    """One row per worst run (two per worst pair: φ1 and φ2): its block, its index there, its
+    value, and its draws with each exogenous name a group of columns."""
+    pairs = worst.kind == "sensitivity"
+    per = 2 if pairs else 1
+    names = sorted(worst.vary or ()) if pairs else sorted(worst.exogenous)
+    draws = {}
+    for name in names:
+        values = np.asarray(worst.exogenous[name], dtype=np.float64)
+        draws[name] = values.reshape(worst.count * per, *values.shape[per:])
+    columns = {name: _draw_columns(draws[name]) for name in names}
+    fixed = ["rank", "block", "pair in block" if pairs else "run in block"]
+    fixed.append("slope" if pairs else worst.metric)
+    if pairs:
+        fixed += ["run", worst.metric]
+    split = any(titles for titles, _ in columns.values())
+    span = ' rowspan="2"' if split else ""
+    top = [f"<th{span}>{_e(title)}</th>" for title in fixed]
+    for name in names:
+        titles = columns[name][0]
+        attributes = f' colspan="{len(titles)}"' if titles else span
+        top.append(f"<th{attributes}><code>{_e(name)}</code></th>")
+    head = "<tr>" + "".join(top) + "</tr>"
+    if split:
+        head += (
+            "<tr>" + "".join(f"<th>{_e(t)}</th>" for n in names for t in columns[n][0]) + "</tr>"
+        )
+    body = []
+    for i in range(worst.count):
+        where = [i + 1, int(worst.blocks[i]), int(worst.runs[i]), float(worst.values[i])]
+        for j in range(per):
+            cells = [_spanned(value, per) for value in where] if j == 0 else []
+            if pairs:
+                cells.append(_cell(f"φ{j + 1}: draw {int(worst.runs[i]) + j * worst.block_size}"))
+                cells.append(_cell(float(worst.pair_values[i, j])))
+            for name in names:
+                cells.extend(_cell(value) for value in columns[name][1](draws[name][i * per + j]))
+            body.append("<tr>" + "".join(cells) + "</tr>")
+    what = "pairs of runs" if pairs else "runs"
+    caption = (
+        f"The {what} that made the {worst.count} largest block maxima, worst first, each "
+        "simulated again (block b draws from fold_in(key, b)) and checked to give the stored "
+        f"maximum. A name with more than {_SHOWN_VALUES} values per run shows their root mean "
+        "square and largest magnitude; worst_runs.json has every draw."
+    )
+    if pairs:
+        caption += " Only the varied names are shown; the others are held at their nominal values."
+    return (
+        f'<div class="table-wrap"><table><caption>{_e(caption)}</caption>'
+        f"<thead>{head}</thead><tbody>{''.join(body)}</tbody></table></div>"
+    )
 
 
 def _ablation_section(ablation: Any) -> str:
@@ -788,24 +937,17 @@ def _ablation_section(ablation: Any) -> str:
 
 def _provenance_section(run: _Run) -> str:
     parts = []
-    config = run.config
     summary = run.summary or {}
     optimize = run.optimize or {}
+    # The run's settings are in config.toml, shown below whole.
     rows: list[tuple[str, Any]] = [
-        ("seed", config.get("seed")),
-        (
-            "optimization samples",
-            config.get("samples", (optimize.get("settings") or {}).get("samples")),
-        ),
-        ("variance weight λ", config.get("variance_weight")),
-        ("blocks × block size", _sizes(config)),
-        ("held-out blocks", config.get("holdout")),
-        ("fit", config.get("fit")),
         ("optimization written (UTC)", (optimize.get("provenance") or {}).get("time")),
         ("run finished (UTC)", (summary.get("provenance") or {}).get("time")),
     ]
-    for stage, seconds in (summary.get("timings") or optimize.get("timings") or {}).items():
-        rows.append((f"time: {stage}, s", seconds))
+    in_optimization = set(optimize.get("timings") or {})  # the Optimization section has them
+    for stage, seconds in (summary.get("timings") or {}).items():
+        if stage not in in_optimization:
+            rows.append((f"time: {stage}, s", seconds))
     versions = (summary.get("provenance") or {}).get("versions") or (
         optimize.get("provenance") or {}
     ).get("versions")
@@ -841,12 +983,6 @@ def _provenance_section(run: _Run) -> str:
         parts.append("<h3>config.toml</h3>")
         parts.append(f"<pre>{_e(run.config_text)}</pre>")
     return "\n".join(parts)
-
-
-def _sizes(config: Mapping[str, Any]) -> str | None:
-    if "blocks" not in config or "block_size" not in config:
-        return None
-    return f"{_num(config['blocks'])} × {_num(config['block_size'])}"
 
 
 # --- style and the check script -----------------------------------------------------------------

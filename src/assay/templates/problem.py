@@ -82,6 +82,12 @@ def final_error(trace: dict[str, jax.Array]) -> jax.Array:
     return trace["distance"][-1]
 
 
+# The metric `assay run`, `assay certify` and `assay sensitivity` bound when no --metric is
+# given: here the worst final miss distance, in metres, rather than the cost. Name any metric
+# of `make()`'s problem ("cost" or a key of its `metrics`); without this line the cost is certified.
+CERTIFY_METRIC = "final_error"
+
+
 # --- the factory that `assay ... THIS_FILE.py:make` calls -----------------------------------------
 def make() -> assay.DesignProblem:
     """The reaching problem, starting from soft gains."""
