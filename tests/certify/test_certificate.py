@@ -213,6 +213,9 @@ def test_sensitivity_of_a_linear_function_finds_its_lipschitz_constant():
     assert "Lipschitz in (x0, x1, x2, x3, x4)" in statement
     assert f"end point is at most {certificate.endpoint_bound:.3g}" in statement
     assert "not a proof that cost∘S is Lipschitz" in statement
+    assert certificate.provenance["slope_norm"] == (
+        "Euclidean over the entries of x0, x1, x2, x3, x4, unweighted"
+    )
 
 
 def failing_problem():

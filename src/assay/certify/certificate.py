@@ -46,12 +46,11 @@ from assay.certify.sampling import (
     BlockMaxima,
     ProblemSpec,
     Progress,
-    _typed_key,
     block_maxima,
     slope_maxima,
 )
 from assay.certify.soundness import Soundness, ks_soundness
-from assay.problem import DesignProblem
+from assay.problem import DesignProblem, check_key
 
 __all__ = ["RULES", "Certificate", "Exceedances", "certify", "sensitivity"]
 
@@ -784,6 +783,11 @@ def _certificate(
         "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "timings": timings,
     }
+    if sample.vary is not None:
+        # What ||Δφ|| in the slope is: the command line adds the names' scales.
+        provenance["slope_norm"] = (
+            f"Euclidean over the entries of {', '.join(sample.vary)}, unweighted"
+        )
     return Certificate(
         kind=sample.kind,
         metric=sample.metric,
@@ -896,7 +900,7 @@ def certify(
     """
     began = time.perf_counter()
     content, confidence = _check_common(blocks, holdout, method, content, confidence, executor)
-    key = _typed_key(key)
+    key = check_key(key)
     sample = block_maxima(
         problem,
         design,
@@ -981,7 +985,7 @@ def sensitivity(
     """
     began = time.perf_counter()
     content, confidence = _check_common(blocks, holdout, method, content, confidence, executor)
-    key = _typed_key(key)
+    key = check_key(key)
     sample = slope_maxima(
         problem,
         design,

@@ -38,8 +38,7 @@ from jaxtyping import Float, Int
 from assay._precision import Precision, check_precision
 from assay._types import Design, Exogenous, Key
 from assay.fingerprint import design_hash, fingerprint_differences, problem_fingerprint
-from assay.problem import DesignProblem, format_draw
-from assay.problem import check_key as _typed_key
+from assay.problem import DesignProblem, check_key, format_draw
 
 if TYPE_CHECKING:
     from assay.executors import Executor
@@ -603,7 +602,7 @@ def _run(
         )
     problem_spec = _check_problem_spec(problem_spec)
     problem.metric(metric)
-    key = _typed_key(key)
+    key = check_key(key)
     digest = design_hash(problem, design)
     fingerprint = problem_fingerprint(problem)
     key_data = _key_data(key)

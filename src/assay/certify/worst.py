@@ -32,10 +32,9 @@ from assay.certify.sampling import (
     _key_data,
     _plan,
     _resolve_vary,
-    _typed_key,
     design_hash,
 )
-from assay.problem import DesignProblem
+from assay.problem import DesignProblem, check_key
 
 __all__ = ["WorstRuns", "worst_runs"]
 
@@ -276,7 +275,7 @@ def worst_runs(
         )
     if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 1:
         raise ValueError(f"count must be an integer >= 1, got {count!r}")
-    key = _typed_key(key)
+    key = check_key(key)
     digest = design_hash(problem, design)
     if digest != maxima.design_hash:
         raise ValueError(
