@@ -1,5 +1,6 @@
 """Shared fixtures; the strict JAX settings live in the repository's root conftest.py."""
 
+import os
 import textwrap
 
 import jax
@@ -25,6 +26,21 @@ TARGET_PROBLEM = textwrap.dedent(
 @pytest.fixture
 def key():
     return jax.random.key(0)
+
+
+@pytest.fixture(autouse=True)
+def _xla_flags_as_they_were(monkeypatch):
+    """`assay.cli.main` sets `XLA_FLAGS` for the JAX it is about to start; called in-process
+    (JAX has started) the setting does nothing, and it must not outlive the test: the Ray
+    fixture checks at the end of the session that the environment is as it found it."""
+    # setenv records the value to restore (or its absence); delenv then starts the test as
+    # it was, whichever it was.
+    original = os.environ.get("XLA_FLAGS")
+    monkeypatch.setenv("XLA_FLAGS", "")
+    if original is None:
+        monkeypatch.delenv("XLA_FLAGS")
+    else:
+        monkeypatch.setenv("XLA_FLAGS", original)
 
 
 @pytest.fixture
