@@ -255,14 +255,16 @@ def order_statistic_index(n: int, content: float, confidence: float) -> int | No
 # --------------------------------------------------------------------------------------------
 
 
-def _padded(z: ArrayLike) -> Array:
-    """Data as a (2, m) array of values and 0/1 weights, m a power of two >= 16.
+def _padded(z: ArrayLike, size: int = 0, minimum: int = 16) -> Array:
+    """Data as a (2, m) array of values and 0/1 weights, m the power of two at or above
+    max(`minimum`, z.size, `size`).
 
     Padding to a few bucket sizes lets the jitted likelihoods compile once per bucket rather
-    than once per sample size; padded entries repeat a data value and have weight 0.
+    than once per sample size (`size` pads several samples to one bucket); padded entries
+    repeat a data value and have weight 0.
     """
     z = np.asarray(z, dtype=np.float64)
-    m = max(16, 1 << (z.size - 1).bit_length())
+    m = 1 << (max(minimum, z.size, size) - 1).bit_length()
     values = np.full(m, z[0])
     values[: z.size] = z
     weights = np.zeros(m)

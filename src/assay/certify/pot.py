@@ -55,6 +55,7 @@ from assay.certify.gev import (
     _compiled,
     _expm1_over,
     _log1p_over,
+    _padded,
     _scipy_fun,
     _sum_ll,
 )
@@ -185,20 +186,10 @@ def _log_tail_probability(content: float, block_size: int) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def _padded(z: np.ndarray, size: int = 0) -> Array:
-    """Values and 0/1 weights as a (2, m) array, m the power of two >= max(64, z.size, size).
-
-    Padding to a few bucket sizes compiles the likelihoods once per bucket, not once per sample
-    size; a stability table pads every candidate to its largest one's bucket, so one compiled
-    likelihood serves the whole table. Padded entries repeat a value and have weight 0.
-    """
-    n = max(64, z.size, size)
-    m = 1 << (n - 1).bit_length()
-    values = np.full(m, z[0])
-    values[: z.size] = z
-    weights = np.zeros(m)
-    weights[: z.size] = 1.0
-    return jnp.asarray(np.stack([values, weights]))
+_BUCKET = 64
+"""Excesses are padded (`gev._padded`) to buckets of at least this many values; a stability
+table pads every candidate to its largest one's bucket, so one compiled likelihood serves the
+whole table."""
 
 
 def _gpd_nll(theta: Array, zw: Array) -> Array:
@@ -323,11 +314,11 @@ def _fit_gpd(excess: np.ndarray, warm: np.ndarray | None = None, size: int = 0) 
 
     ``warm``: a (sigma, xi) guess in data units tried first; with it the first start that
     converges is kept (the stability table's neighbouring thresholds), else the best of all.
-    ``size``: pad to at least this many values (see `_padded`).
+    ``size``: pad to at least this many values (see `gev._padded`).
     """
     scale = float(np.mean(excess))
     z = excess / scale
-    zw = _padded(z, size)
+    zw = _padded(z, size, _BUCKET)
     starts = _starts(z)
     if warm is not None and math.isfinite(warm[0]) and warm[0] > 0 and math.isfinite(warm[1]):
         xi_w = float(np.clip(warm[1], _XI_BOUNDS[0] + 1e-3, _XI_BOUNDS[1] - 1e-3))
@@ -909,7 +900,7 @@ def _profile_upper(fit: POTFit, log_pc: float, estimate: float, crit: float) -> 
     """Upper limit where the joint profile nll rises ``crit`` above its minimum."""
     scale = float(np.mean(fit.excesses))
     # The stability table's bucket: one compiled profile per table size, whichever u is chosen.
-    zw = _padded(fit.excesses / scale, int(np.max(fit.stability.exceedances, initial=0)))
+    zw = _padded(fit.excesses / scale, int(np.max(fit.stability.exceedances, initial=0)), _BUCKET)
     log_zeta_hat = math.log(fit.zeta)
     n_u = fit.exceedances
     aux = jnp.asarray([log_zeta_hat, log_pc, float(n_u), float(fit.n - n_u)])
