@@ -13,6 +13,7 @@ from assay.certify.rules import (
     RULES,
     STATED_RULE,
     calibrated_crit,
+    calibration_levels,
     clopper_pearson,
     guarded_bounds,
     rule_description,
@@ -28,25 +29,48 @@ def test_every_rule_says_what_its_number_is():
 
 
 def test_calibration_tends_to_the_chi_square_value_with_many_maxima():
-    # With 1,000 maxima of a Gumbel the signed root is nearly N(0, 1): its 97% quantile is
-    # z = 1.881. The bootstrap's quantile of 1,000 replicates has a standard error of about
-    # sqrt(0.97 * 0.03 / 1000) / phi(z) = 0.08, and the remaining finite-sample skew is a few
-    # hundredths, so the calibrated root must lie within 0.25 of z.
-    root = math.sqrt(2 * calibrated_crit(0.0, 1000, 0.97, 0.97))
-    assert abs(root - scipy.stats.norm.ppf(0.97)) < 0.25
+    # With 1,000 maxima of a Gumbel the signed root is nearly N(0, 1). With a known shape
+    # (xi_se = 0) the critical value is the root's 98% quantile (a third of the 3% error
+    # budget is kept for the shape's interval): z = 2.054. The bootstrap's quantile of 1,000
+    # replicates has a standard error of about sqrt(0.98 * 0.02 / 1000) / phi(z) = 0.09, and
+    # the remaining finite-sample skew is a few hundredths, so the root must lie within 0.25.
+    root = math.sqrt(2 * calibrated_crit(0.0, 0.0, 1000, 0.97, 0.97))
+    assert abs(root - scipy.stats.norm.ppf(0.98)) < 0.25
     # Deterministic (a fixed internal bootstrap key) and cached.
-    assert calibrated_crit(0.0, 1000, 0.97, 0.97) == calibrated_crit(0.0, 1000, 0.97, 0.97)
+    assert calibrated_crit(0.0, 0.0, 1000, 0.97, 0.97) == calibrated_crit(
+        0.0, 0.0, 1000, 0.97, 0.97
+    )
 
 
 def test_calibration_interpolates_between_grid_shapes():
-    low = calibrated_crit(0.1, 100, 0.97, 0.97)
-    high = calibrated_crit(0.2, 100, 0.97, 0.97)
-    assert calibrated_crit(0.15, 100, 0.97, 0.97) == pytest.approx((low + high) / 2, rel=1e-12)
+    low = calibrated_crit(0.1, 0.0, 100, 0.97, 0.97)
+    high = calibrated_crit(0.2, 0.0, 100, 0.97, 0.97)
+    middle = calibrated_crit(0.15, 0.0, 100, 0.97, 0.97)
+    assert middle == pytest.approx((low + high) / 2, rel=1e-12)
     # Beyond the grid the end is used.
-    assert calibrated_crit(5.0, 100, 0.97, 0.97) == calibrated_crit(2.0, 100, 0.97, 0.97)
+    assert calibrated_crit(5.0, 0.0, 100, 0.97, 0.97) == calibrated_crit(2.0, 0.0, 100, 0.97, 0.97)
 
 
-def fixed_crit(xi, n, content, confidence):
+def test_calibration_takes_the_largest_value_over_the_shapes_interval():
+    # Berger-Boos: the critical value at (xi, xi_se) is the largest known-shape value over
+    # xi ± z * xi_se with z for a two-sided 99% interval (at 97% confidence).
+    interval, level = calibration_levels(0.97)
+    assert (interval, level) == pytest.approx((0.99, 0.98), abs=1e-12)
+    z = scipy.stats.norm.ppf(0.995)
+    xi, se = 0.23, 0.12
+    shapes = np.union1d(
+        np.linspace(xi - z * se, xi + z * se, 41), np.round(np.arange(-2, 21) / 10, 10)
+    )
+    shapes = shapes[(shapes >= xi - z * se) & (shapes <= xi + z * se)]
+    known = [calibrated_crit(float(s), 0.0, 100, 0.97, 0.97) for s in shapes]
+    assert calibrated_crit(xi, se, 100, 0.97, 0.97) == pytest.approx(max(known), rel=1e-12)
+    # A wider interval never lowers it.
+    assert calibrated_crit(xi, 2 * se, 100, 0.97, 0.97) >= calibrated_crit(xi, se, 100, 0.97, 0.97)
+    with pytest.raises(ValueError, match="xi_se must be finite"):
+        calibrated_crit(xi, math.nan, 100, 0.97, 0.97)
+
+
+def fixed_crit(xi, xi_se, n, content, confidence):
     return float(scipy.stats.chi2.ppf(2 * confidence - 1, 1)) / 2
 
 

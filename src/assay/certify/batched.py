@@ -58,6 +58,8 @@ class BatchFit:
         scale: the standardization of each row (standard deviation).
         theta: (B, 3) standardized estimates (mu, log sigma, xi).
         data: the rows fitted.
+        xi_se: the standard error of each row's xi from the observed information (NaN where
+            the information is not positive definite).
     """
 
     mu: Float[np.ndarray, " B"]
@@ -69,6 +71,7 @@ class BatchFit:
     scale: Float[np.ndarray, " B"]
     theta: Float[np.ndarray, "B 3"]
     data: Float[np.ndarray, "B n"]
+    xi_se: Float[np.ndarray, " B"]
 
 
 _ROWS = 64
@@ -182,8 +185,8 @@ def _pwm_start(z: Array, w: Array) -> Array:
     return jnp.stack([mu, jnp.log(sigma), -k])
 
 
-def _fit_row(z: Array, w: Array) -> tuple[Array, Array, Array]:
-    """(theta, nll, regular) of one padded standardized row."""
+def _fit_row(z: Array, w: Array) -> tuple[Array, Array, Array, Array]:
+    """(theta, nll, regular, standard error of xi) of one padded standardized row."""
     lower = jnp.asarray([-jnp.inf, -jnp.inf, _XI_BOUNDS[0]])
     upper = jnp.asarray([jnp.inf, jnp.inf, _XI_BOUNDS[1]])
     n = jnp.sum(w)
@@ -202,7 +205,10 @@ def _fit_row(z: Array, w: Array) -> tuple[Array, Array, Array]:
     converged = jnp.max(jnp.abs(g)) < _GRAD_TOL
     positive = jnp.all(jnp.linalg.eigvalsh(h) > 0.0)
     regular = interior & converged & positive & jnp.isfinite(best_f)
-    return best_x, best_f, regular
+    # xi is scale-free, so its standard error on the standardized data is its standard error.
+    xi_variance = jnp.linalg.inv(h)[2, 2]
+    xi_se = jnp.where(positive, jnp.sqrt(jnp.abs(xi_variance)), jnp.nan)
+    return best_x, best_f, regular, xi_se
 
 
 @functools.cache
@@ -245,7 +251,7 @@ def fit_gev_batch(data: Any) -> BatchFit:
     x, loc, scale, z = _standardized(data)
     values, weights = _pad(z)
     with jax.enable_x64(True):
-        theta, nll_z, regular = _by_chunks(_fit_rows(), values, weights)
+        theta, nll_z, regular, xi_se = _by_chunks(_fit_rows(), values, weights)
     n = x.shape[1]
     return BatchFit(
         mu=loc + scale * theta[:, 0],
@@ -257,6 +263,7 @@ def fit_gev_batch(data: Any) -> BatchFit:
         scale=scale,
         theta=theta,
         data=x,
+        xi_se=xi_se,
     )
 
 

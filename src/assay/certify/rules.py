@@ -9,8 +9,8 @@ simulations, at least a fraction `content` of blocks have their maximum at or be
   applied and why (`StatedBound.reason`).
 - ``"calibrated"``: the one-sided profile-likelihood upper limit of the GEV's `content` quantile,
   with its critical value calibrated by a parametric bootstrap so that it covers at `confidence`
-  on the fitted model (`calibrated_crit`), instead of the chi-square value that holds only as the
-  number of blocks grows.
+  whatever the shape in a confidence interval of the fitted one (`calibrated_crit`), instead of
+  the chi-square value that holds only as the number of blocks grows.
 - ``"coherent"``: the same limit at the chi-square critical value (`GEVFit.bound`).
 - ``"paper"``: the paper authors' construction (`GEVFit.bound`).
 - ``"order"``: Wilks' distribution-free order statistic, exact for any continuous parent and
@@ -44,6 +44,7 @@ __all__ = [
     "STATED_RULE",
     "StatedBound",
     "calibrated_crit",
+    "calibration_levels",
     "clopper_pearson",
     "guarded_bounds",
     "order_bounds",
@@ -59,7 +60,7 @@ RULES: Mapping[str, str] = {
     ),
     "calibrated": (
         "GEV profile-likelihood upper limit of the content quantile, critical value calibrated "
-        "by parametric bootstrap to cover at the confidence on the fitted model"
+        "by parametric bootstrap, the largest over a confidence interval of xi (Berger-Boos)"
     ),
     "coherent": (
         "GEV profile-likelihood upper limit at the chi-square critical value (asymptotic; "
@@ -88,6 +89,9 @@ _REGULAR_XI = -0.5
 stated where it exists."""
 _CAL_SEED = 20_221_115
 """The calibration's bootstrap key (fixed: a bound does not depend on any user key)."""
+_XI_SHARE = 1.0 / 3.0
+"""The share of the error budget 1 - confidence that `calibrated_crit` spends on the shape's
+confidence interval; the rest goes to the signed root's quantile."""
 
 
 def rule_description(rule: str) -> str:
@@ -103,8 +107,8 @@ def rule_description(rule: str) -> str:
 
 
 @functools.cache
-def _grid_crit(index: int, n: int, content: float, confidence: float) -> float:
-    """The calibrated critical value (on the nll scale) at shape `_CAL_GRID[index]`."""
+def _grid_roots(index: int, n: int, content: float) -> np.ndarray:
+    """The bootstrap's signed roots at shape `_CAL_GRID[index]`, sorted (computed once)."""
     xi = float(_CAL_GRID[index])
     key = jax.random.fold_in(jax.random.fold_in(jax.random.key(_CAL_SEED), n), index)
     with jax.enable_x64(True):
@@ -116,23 +120,65 @@ def _grid_crit(index: int, n: int, content: float, confidence: float) -> float:
         gev_quantile(content, fits.mu, fits.sigma, fits.xi),
         dtype=np.float64,
     )
-    signed = np.sign(q_true - q_hat) * np.sqrt(2.0 * excess)
-    level = float(np.quantile(signed, confidence, method="higher"))
-    return max(level, 0.0) ** 2 / 2.0
+    return np.sort(np.sign(q_true - q_hat) * np.sqrt(2.0 * excess))
 
 
-def calibrated_crit(xi: float, n: int, content: float, confidence: float) -> float:
+def _grid_crit(index: int, n: int, content: float, level: float) -> float:
+    """The critical value (on the nll scale) at shape `_CAL_GRID[index]`: the roots' `level`
+    quantile."""
+    roots = _grid_roots(index, n, content)
+    return max(float(np.quantile(roots, level, method="higher")), 0.0) ** 2 / 2.0
+
+
+def _interpolated_crit(xi: float, n: int, content: float, level: float) -> float:
+    """`_grid_crit` interpolated linearly in the shape; shapes outside the grid use its end."""
+    position = float(np.clip((xi - _CAL_GRID[0]) / 0.1, 0.0, _CAL_GRID.size - 1))
+    low = math.floor(position)
+    high = min(low + 1, _CAL_GRID.size - 1)
+    weight = position - low
+    a = _grid_crit(low, n, content, level)
+    if weight == 0.0 or high == low:
+        return a
+    return (1.0 - weight) * a + weight * _grid_crit(high, n, content, level)
+
+
+def calibration_levels(confidence: float) -> tuple[float, float]:
+    """How `calibrated_crit` spends the error budget 1 - `confidence`.
+
+    Returns:
+        (the two-sided level of the shape's confidence interval, the quantile level of the
+        signed root): a third of the budget goes to the interval, the rest to the root.
+
+    Example:
+        >>> [round(level, 10) for level in calibration_levels(0.97)]
+        [0.99, 0.98]
+    """
+    alpha = 1.0 - confidence
+    return 1.0 - _XI_SHARE * alpha, 1.0 - (1.0 - _XI_SHARE) * alpha
+
+
+def calibrated_crit(xi: float, xi_se: float, n: int, content: float, confidence: float) -> float:
     """The profile-likelihood rise at which the GEV bound covers at `confidence`.
 
-    A parametric bootstrap at GEV(0, 1, xi) with `n` maxima (the statistic does not depend on
-    location and scale): for each of 1,000 replicates, the signed root r of twice the rise of
-    the profile at the true `content` quantile; the bound covers exactly when r is at most the
-    critical value, so the critical value is r's `confidence` quantile. Calibrated on a grid
-    of shapes (step 0.1 over [-1, 2], each computed once per process) and interpolated
-    linearly; shapes outside the grid use its end.
+    The signed root r of twice the rise of the profile at the true `content` quantile decides
+    coverage (the bound holds exactly when r is at most the critical value), and its law
+    depends only on the shape and the number `n` of maxima (not on location and scale). A
+    parametric bootstrap at GEV(0, 1, xi) draws 1,000 samples of `n` maxima and takes r's
+    quantiles, on a grid of shapes (step 0.1 over [-1, 2], each computed once per process),
+    interpolated linearly between them.
+
+    The true shape is unknown, and a critical value taken at the fitted shape alone inherits
+    the fit's error (and the bootstrap's noise at that one grid point). So, after Berger and
+    Boos (1994), the critical value is the largest over a confidence interval of the shape
+    (Wald, `xi ± z·xi_se`, clipped to the grid) of the root's quantile, with the error budget
+    split (`calibration_levels`): at 97% confidence, a 99% interval and the 98% quantile. If
+    the bootstrap's quantiles were exact this covers at `confidence` whatever the true shape
+    in the interval: the bound fails only when the shape is outside the interval (1%) or the
+    root exceeds its 98% quantile at the true shape (2%).
 
     Args:
         xi: the fitted shape.
+        xi_se: its standard error (finite, non-negative).
         n: the number of maxima.
         content: the quantile's probability.
         confidence: the coverage to reach.
@@ -141,19 +187,26 @@ def calibrated_crit(xi: float, n: int, content: float, confidence: float) -> flo
         The rise on the negative log-likelihood scale (``r**2 / 2``).
 
     Example:
-        >>> crit = calibrated_crit(0.0, 200, 0.97, 0.97)
-        >>> bool(crit > 0.5 * 1.88**2 * 0.9)
+        >>> crit = calibrated_crit(0.0, 0.05, 200, 0.97, 0.97)
+        >>> bool(crit >= calibrated_crit(0.0, 0.0, 200, 0.97, 0.97) > 0.5 * 1.88**2 * 0.9)
         True
     """
-    position = float(np.clip((xi - _CAL_GRID[0]) / 0.1, 0.0, _CAL_GRID.size - 1))
-    low = math.floor(position)
-    high = min(low + 1, _CAL_GRID.size - 1)
-    weight = position - low
-    a = _grid_crit(low, int(n), float(content), float(confidence))
-    if weight == 0.0 or high == low:
-        return a
-    b = _grid_crit(high, int(n), float(content), float(confidence))
-    return (1.0 - weight) * a + weight * b
+    if not (math.isfinite(xi_se) and xi_se >= 0.0):
+        raise ValueError(f"xi_se must be finite and non-negative, got {xi_se!r}")
+    interval, level = calibration_levels(confidence)
+    z = float(scipy.stats.norm.ppf(0.5 + interval / 2.0))
+    low, high = (
+        float(np.clip(x, _CAL_GRID[0], _CAL_GRID[-1])) for x in (xi - z * xi_se, xi + z * xi_se)
+    )
+    n, content = int(n), float(content)
+    # The interpolant's largest value over [low, high] is at an end or at a grid point inside.
+    grid = _CAL_GRID
+    inside = np.flatnonzero((grid > low) & (grid < high)).tolist()
+    return max(
+        _interpolated_crit(low, n, content, level),
+        _interpolated_crit(high, n, content, level),
+        *(_grid_crit(index, n, content, level) for index in inside),
+    )
 
 
 def order_bounds(data: np.ndarray, content: float, confidence: float) -> np.ndarray | None:
@@ -232,7 +285,7 @@ def guarded_bounds(
     confidence: float,
     *,
     fits: BatchFit | None = None,
-    crit: Callable[[float, int, float, float], float] = calibrated_crit,
+    crit: Callable[[float, float, int, float, float], float] = calibrated_crit,
 ) -> list[StatedBound]:
     """The stated (`"guarded"`) bound of each row of `data` (rows: sets of block maxima).
 
@@ -241,7 +294,8 @@ def guarded_bounds(
         content: the fraction of blocks the bound covers, in (0, 1).
         confidence: the confidence, in (0, 1).
         fits: the rows' batched fits when already computed.
-        crit: the critical value function (the calibration; a test may pass another).
+        crit: the critical value function `crit(xi, xi_se, n, content, confidence)` (the
+            calibration; a test may pass another).
 
     Returns:
         One `StatedBound` per row.
@@ -268,8 +322,8 @@ def guarded_bounds(
     needed = fits.regular & ((fits.xi > _REGULAR_XI) | (orders is None))
     crits = np.array(
         [
-            crit(float(xi), n, content, confidence) if wanted else 0.0
-            for xi, wanted in zip(fits.xi, needed, strict=True)
+            crit(float(xi), float(se), n, content, confidence) if wanted else 0.0
+            for xi, se, wanted in zip(fits.xi, fits.xi_se, needed, strict=True)
         ]
     )
     limits = np.full(data.shape[0], math.nan)
