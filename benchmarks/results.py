@@ -711,14 +711,18 @@ def ablation_renderer(mean: str, number: Callable[[float], str], details: bool) 
     return render_ablation
 
 
-def render_battery(runs: Mapping[str, Path]) -> str:
-    """The coverage battery's table, as `assay coverage --battery full` prints it."""
-    from assay.certify.coverage import BatteryCell
-    from assay.cli import battery_table
+def battery_renderer(label: str) -> Callable[[Mapping[str, Path]], str]:
+    """A coverage battery's table, as `assay coverage --battery NAME` prints it."""
 
-    path = runs["full"] / "battery.json"
-    cells = _get(_read(path), path, "cells")
-    return battery_table({name: BatteryCell.from_dict(cell) for name, cell in cells.items()})
+    def render_battery(runs: Mapping[str, Path]) -> str:
+        from assay.certify.coverage import BatteryCell
+        from assay.cli import battery_table
+
+        path = runs[label] / "battery.json"
+        cells = _get(_read(path), path, "cells")
+        return battery_table({name: BatteryCell.from_dict(cell) for name, cell in cells.items()})
+
+    return render_battery
 
 
 def _run(label: str, *args: str, done: tuple[str, ...] = ("summary.json",)) -> Command:
@@ -730,7 +734,7 @@ _RUN_FILES = ("summary.json", "certificate-initial.json", "certificate-optimized
 TABLES: tuple[Table, ...] = (
     Table(
         "agv",
-        ("README.md",),
+        ("README.md", "docs/agv.md"),
         (
             _run("paper", "run", "agv", "--variant", "paper", done=_RUN_FILES),
             _run("corrected", "run", "agv", done=_RUN_FILES),
@@ -739,13 +743,13 @@ TABLES: tuple[Table, ...] = (
     ),
     Table(
         "agv-ablation",
-        ("README.md",),
+        ("docs/agv.md",),
         (_run("ablation", "ablate", "agv", "--variant", "paper", done=("ablation.json",)),),
         ablation_renderer("mean cost", "{:.3f}".format, details=False),
     ),
     Table(
         "manipulation",
-        ("README.md",),
+        ("docs/manipulation.md",),
         (
             _run("paper", "run", "manipulation", "--variant", "paper", done=_RUN_FILES),
             _run(
@@ -766,7 +770,7 @@ TABLES: tuple[Table, ...] = (
     ),
     Table(
         "manipulation-ablation",
-        ("README.md",),
+        ("docs/manipulation.md",),
         (
             _run(
                 "ablation", "ablate", "manipulation", "--variant", "paper", done=("ablation.json",)
@@ -784,7 +788,19 @@ TABLES: tuple[Table, ...] = (
                 ("battery.json",),
             ),
         ),
-        render_battery,
+        battery_renderer("full"),
+    ),
+    Table(
+        "soundness-pot",
+        ("docs/soundness.md",),
+        (
+            Command(
+                "pot",
+                ("coverage", "--battery", "pot", "--out", "{out}/battery.json"),
+                ("battery.json",),
+            ),
+        ),
+        battery_renderer("pot"),
     ),
 )
 """Every results table of README.md and docs/*.md that an `assay` command produces."""

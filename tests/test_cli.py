@@ -475,8 +475,7 @@ METRIC_PROBLEM = """
 import jax.numpy as jnp
 import numpyro.distributions as dist
 import assay
-
-CERTIFY_METRIC = {metric!r}
+from assay.cases import Case
 
 def make():
     return assay.DesignProblem(
@@ -486,6 +485,8 @@ def make():
         cost=lambda error: error**2,
         metrics={{"miss": lambda error: jnp.abs(error)}},
     )
+
+CASE = Case(make, certify_metric={metric!r})
 """
 
 TINY = ["--blocks", "20", "--block-size", "10", "--holdout", "0", "--quiet"]
@@ -522,7 +523,7 @@ def test_a_case_metric_the_problem_lacks_is_refused_before_any_work(
 ):
     spec = metric_problem(tmp_path, metric="speed")
     out = tmp_path / "out"
-    refused(capsys, [command, spec, "--out", str(out)], "sets CERTIFY_METRIC = 'speed'")
+    refused(capsys, [command, spec, "--out", str(out)], "the case certifies 'speed'")
     assert not out.exists()
 
 
@@ -537,7 +538,7 @@ def test_every_command_says_the_same_about_the_metric():
         if "--metric" in action.option_strings
     }
     assert sorted(helps) == ["ablate", "certify", "run", "sensitivity"]
-    assert len(set(helps.values())) == 1 and "CERTIFY_METRIC, else cost" in helps["run"]
+    assert len(set(helps.values())) == 1 and "certify_metric, else cost" in helps["run"]
 
 
 def test_every_option_has_help_text():

@@ -1,5 +1,6 @@
-"""Executors: a certificate on Ray equals the local one to the bit, survives a killed worker,
-resumes from its store, and a local Ray instance stays on loopback and leaves nothing behind.
+"""Executors: a certificate on Ray equals the local one to the bit, whether the workers load the
+problem from its spec or receive it built in memory; it survives a killed worker, resumes from
+its store, and a local Ray instance stays on loopback and leaves nothing behind.
 
 Every Ray test but one shares the session's instance (`ray_executor`, from `tests/_ray.py`);
 the test of a run that starts and stops its own instance runs it in a child process.
@@ -19,12 +20,12 @@ import numpy as np
 import pytest
 
 import _ray  # tests/_ray.py (pytest puts tests/ on the path)
-import assay.executors
+import assay.executors.ray
 from assay.cases import load_problem
 from assay.certify.certificate import certify, sensitivity
 from assay.certify.coverage import coverage_study
 from assay.certify.sampling import block_maxima, slope_maxima
-from assay.executors import LocalExecutor, RayExecutor, _worker_xla_flags
+from assay.executors import Executor, LocalExecutor, RayExecutor
 
 ray_executor = _ray.ray_executor  # the session's Ray instance (a fixture)
 
@@ -44,6 +45,7 @@ def test_local_executor_is_the_default(toy):
     assert plain.bound == local.bound
     assert local.provenance["executor"] == "local"
     assert LocalExecutor().map(lambda context, x: x + 1, [1, 2]) == [2, 3]
+    assert isinstance(LocalExecutor(), Executor) and isinstance(RayExecutor(), Executor)
 
 
 def test_bad_arguments(toy):
@@ -57,16 +59,10 @@ def test_bad_arguments(toy):
         block_maxima(
             toy, toy.design, key=jax.random.key(0), blocks=2, block_size=2, problem_spec=("toy", 3)
         )
-    with pytest.raises(ValueError, match="a RayExecutor needs problem_spec"):
-        # Checked before Ray starts: no instance is needed to refuse.
-        block_maxima(
-            toy, toy.design, key=jax.random.key(0), blocks=2, block_size=2, executor=RayExecutor()
-        )
+    with pytest.raises(ValueError, match="executor must be None or an assay executor"):
+        block_maxima(toy, toy.design, key=jax.random.key(0), blocks=2, block_size=2, executor=3)
     with pytest.raises(ValueError, match="the executor is not running"):
         RayExecutor().worker_pids()
-    assert _worker_xla_flags("--a --xla_force_host_platform_device_count=4") == (
-        "--a  --xla_force_host_platform_device_count=1"
-    )
 
 
 def test_certificate_on_ray_equals_local_to_the_bit(ray_executor, toy):
@@ -143,6 +139,47 @@ def test_a_spec_that_loads_another_problem_is_refused(ray_executor, toy):
             certify(problem, problem.design, problem_spec="toy", **run)
         assert difference in str(error.value)
         assert "must build exactly the problem passed in" in str(error.value)
+
+
+PROBLEM_FILE = """
+import jax.numpy as jnp
+import numpyro.distributions as dist
+import assay
+
+def simulate(theta, phi):
+    return theta[0] * phi["a"] + jnp.sin(phi["b"])
+
+def make(scale=1.0):
+    return assay.DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"a": dist.Normal(0.0, scale), "b": dist.Uniform(0.0, 3.0)},
+        simulate=simulate,
+        cost=lambda trace: trace**2,
+    )
+"""
+
+
+def test_a_problem_built_in_memory_travels_to_the_workers(ray_executor, toy, tmp_path):
+    """Without a spec the problem goes to the workers by cloudpickle, and their maxima are the
+    local ones to the bit: a cost changed in memory (a closure), a frozen name, and a problem
+    from a file whose module the workers cannot import by name (its functions go by value)."""
+    weight = 100.0
+    scaled = dataclasses.replace(toy, cost=lambda trace: weight * toy.cost(trace))
+    frozen = toy.freeze(initial_state=1.0)
+    path = tmp_path / "shipped_problem.py"
+    path.write_text(PROBLEM_FILE)
+    from_file = load_problem(f"{path}:make", scale=2.0)
+    run = dict(key=jax.random.key(4), blocks=6, block_size=20)
+    for problem in (scaled, frozen, from_file):
+        local = block_maxima(problem, problem.design, **run)
+        remote = block_maxima(problem, problem.design, executor=ray_executor, **run)
+        assert remote.maxima.tobytes() == local.maxima.tobytes(), problem.name
+        assert remote.top.tobytes() == local.top.tobytes(), problem.name
+        assert remote.problem_fingerprint == local.problem_fingerprint
+    slopes = dict(vary=["noise"], nominal={"initial_state": 1.0}, **run)
+    local_slopes = slope_maxima(scaled, scaled.design, **slopes)
+    remote_slopes = slope_maxima(scaled, scaled.design, executor=ray_executor, **slopes)
+    assert remote_slopes.maxima.tobytes() == local_slopes.maxima.tobytes()
 
 
 def test_a_killed_worker_changes_nothing(ray_executor, toy, tmp_path):
@@ -224,7 +261,7 @@ def test_coverage_on_ray_equals_local(ray_executor):
 
 def test_workers_that_cannot_start_are_an_error_not_a_hang(ray_executor, monkeypatch):
     # The session's two workers hold both CPUs of its instance: a third cannot be placed.
-    monkeypatch.setattr(assay.executors, "_WORKER_START_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(assay.executors.ray, "_WORKER_START_TIMEOUT_S", 2.0)
     with pytest.raises(RuntimeError, match=r"1 Ray workers \(one CPU each\) did not start"):
         RayExecutor(num_workers=1).map(lambda context, x: x, [1])
     assert ray_executor.map(lambda context, x: -x, [4, 5]) == [-4, -5]  # still serving

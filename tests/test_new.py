@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import assay
-from assay.cases import certified_metric, load_problem
+from assay.cases import Case, certified_metric, load_case, load_problem
 from assay.new import problem_template, write_problem_template
 
 
@@ -15,8 +15,11 @@ def test_written_problem_loads_optimizes_and_certifies(tmp_path):
     problem = load_problem(f"{path}:make")
     assert problem.name == "reach"
     assert set(problem.metric_functions) == {"cost", "final_error"}
-    # `assay run`, `certify` and `sensitivity` bound the miss distance the file names
+    # the file's CASE: `assay run`, `certify` and `sensitivity` bound the miss distance it
+    # names, and the gains are named in reports and printed designs
+    assert isinstance(load_case(f"{path}:make"), Case)
     assert certified_metric(f"{path}:make", problem=problem) == "final_error"
+    assert problem.entry_names == ("kp", "kd")
     result = assay.optimize(problem, key=jax.random.key(0), samples=32, max_iterations=5)
     assert result.mean < result.initial_mean
     assert np.all(np.isfinite(np.asarray(problem.flatten(result.design))))

@@ -63,9 +63,12 @@ def test_a_figures_hook_gets_only_the_case_options_it_names(tmp_path, target_pro
     path = target_problem(
         """
         from matplotlib.figure import Figure
+        from assay.cases import Case
 
         def figures(problem, designs, key):
             return {"designs.png": Figure()}
+
+        CASE = Case(make, figures=figures)
         """
     )
     config = RunConfig(**{**SMALL, "case": f"{path}:make", "options": {"target": 1.0}})
@@ -270,7 +273,13 @@ def test_cli_certify_and_sensitivity_use_the_streams_of_a_run(
 
     monkeypatch.setattr(assay.pipeline, "certify", recorder("certify", saved))
     monkeypatch.setattr(assay.pipeline, "sensitivity", recorder("sensitivity", None))
-    path = target_problem('SENSITIVITY = {"vary": ["target"]}\n')
+    path = target_problem(
+        """
+        from assay.cases import Case, SensitivityStudy
+
+        CASE = Case(make, sensitivity=SensitivityStudy(vary=["target"]))
+        """
+    )
     spec = f"{path}:make"
     with pytest.raises(StoppedError):
         run(RunConfig(case=spec, samples=8, max_iterations=3, seed=5), tmp_path / "run")

@@ -121,6 +121,20 @@ def test_every_registered_table_has_its_markers_in_the_docs():
     assert all(found[table.name] for table in results.TABLES)
 
 
+def test_a_table_shown_in_several_files_is_the_same_in_each():
+    # `make results` writes one rendering into every file of a table; a hand edit of one copy
+    # would make the README and docs/ disagree until the next run.
+    found = scan(ROOT, results.TABLES)
+    several = [table for table in results.TABLES if len(table.files) > 1]
+    assert several, "no table is shown in several files: this test checks nothing"
+    for table in several:
+        texts = {
+            region.path: results.region_text((ROOT / region.path).read_text("utf-8"), region)
+            for region in found[table.name]
+        }
+        assert len(set(texts.values())) == 1, f"{table.name} differs between {sorted(texts)}"
+
+
 @pytest.fixture(scope="module")
 def _toy_made(tmp_path_factory):
     """A repository with a README holding the toy table, after one real `make results`."""

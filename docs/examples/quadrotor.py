@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpyro.distributions as dist
 
 import assay
+from assay.cases import Case, SensitivityStudy
 
 STEPS = 80  # 1.6 s at DT
 DT = 0.02  # s
@@ -43,8 +44,6 @@ NOMINAL = {
     "sensor_noise": jnp.zeros((STEPS, 4)),
     "mass": NOMINAL_MASS,
 }
-SENSITIVITY = {"vary": ["wind_mean"], "nominal": NOMINAL}
-CERTIFY_METRIC = "drift"
 
 
 def simulate(theta: dict[str, jax.Array], phi: dict[str, jax.Array]) -> dict[str, jax.Array]:
@@ -126,3 +125,12 @@ def make() -> assay.DesignProblem:
         metrics={"drift": drift},
         name="planar quadrotor",
     )
+
+
+CASE = Case(
+    make,
+    description="a planar quadrotor holding its position in gusty wind",
+    certify_metric="drift",
+    sensitivity=SensitivityStudy(vary=["wind_mean"], nominal=NOMINAL),
+)
+"""What `assay run docs/examples/quadrotor.py:make` certifies and studies besides the cost."""

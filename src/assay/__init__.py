@@ -1,12 +1,15 @@
 """assay: design robotic systems with exact gradients, then certify them.
 
 The public API is re-exported here; see the README for a tour. `assay.executors` (where
-certification's blocks are simulated: this process or a Ray cluster) comes with it.
+certification's blocks are simulated: this process, a Ray or a Dask cluster) comes with it.
 """
 
 from assay import executors
 from assay._precision import enable_double_precision
+from assay.cases import Case
 from assay.certify import (
+    MLE,
+    Bayes,
     BlockMaxima,
     Certificate,
     GEVFit,
@@ -19,13 +22,29 @@ from assay.certify import (
     sensitivity,
     slope_maxima,
 )
-from assay.optimize import IterationRecord, NonFiniteObjectiveError, OptimizeResult, optimize
+from assay.optimize import (
+    LBFGSB,
+    SLSQP,
+    Adam,
+    IterationRecord,
+    NonFiniteObjectiveError,
+    OptimizeResult,
+    Status,
+    TrustConstr,
+    optimize,
+)
 from assay.problem import DesignProblem
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "LBFGSB",
+    "MLE",
+    "SLSQP",
+    "Adam",
+    "Bayes",
     "BlockMaxima",
+    "Case",
     "Certificate",
     "DesignProblem",
     "GEVFit",
@@ -33,6 +52,8 @@ __all__ = [
     "NonFiniteObjectiveError",
     "OptimizeResult",
     "Soundness",
+    "Status",
+    "TrustConstr",
     "__version__",
     "block_maxima",
     "certify",

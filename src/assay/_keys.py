@@ -130,3 +130,13 @@ def battery_key(seed: int) -> jax.Array:
         ()
     """
     return _stage(seed, BATTERY)
+
+
+def key_words(key: jax.Array) -> tuple[int, ...]:
+    """A typed key's data as plain integers: what a store or a result records of its key.
+
+    Example:
+        >>> len(key_words(jax.random.key(0))) > 0
+        True
+    """
+    return tuple(int(x) for x in np.asarray(jax.random.key_data(key)).ravel())

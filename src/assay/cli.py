@@ -78,12 +78,16 @@ def table(rows: Sequence[Sequence[Any]], header: Sequence[str] | None = None) ->
 
 
 def _executor(args: argparse.Namespace):
-    """The executor the command line asks for: None (this process) or a Ray executor."""
+    """The executor the command line asks for: None (this process), a Ray or a Dask executor."""
     choice = getattr(args, "executor", "local")
     if choice == "local":
         if getattr(args, "address", None):
-            raise UsageError("--address needs --executor ray")
+            raise UsageError("--address needs --executor ray or --executor dask")
         return None
+    if choice == "dask":
+        from assay.executors import DaskExecutor
+
+        return DaskExecutor(args.address)
     from assay.executors import RayExecutor
 
     return RayExecutor(address=args.address)
@@ -92,13 +96,16 @@ def _executor(args: argparse.Namespace):
 def _add_executor_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--executor",
-        choices=("local", "ray"),
+        choices=("local", "ray", "dask"),
         default="local",
-        help="where simulations run: this process (local) or a Ray cluster",
+        help="where simulations run: this process (local), a Ray or a Dask cluster",
     )
     parser.add_argument(
         "--address",
-        help="the Ray cluster (auto, or ray://host:port); default: a local instance for the run",
+        help=(
+            "the cluster: for Ray auto or ray://host:port, for Dask the scheduler's "
+            "tcp://host:port; default: a local instance for the run"
+        ),
     )
 
 
@@ -133,9 +140,10 @@ def _load(args: argparse.Namespace):
 
 
 def command_cases(args: argparse.Namespace) -> int:
-    from assay.cases import CASES
+    from assay.cases import CASES, load_case
 
-    print(table([(name, text) for name, (_, text) in sorted(CASES.items())], ("case", "what")))
+    rows = [(name, load_case(name).description) for name in sorted(CASES)]
+    print(table(rows, ("case", "what")))
     return 0
 
 
@@ -147,7 +155,7 @@ def _optimize_settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def command_optimize(args: argparse.Namespace) -> int:
     from assay._keys import optimization_key
-    from assay.optimize import optimize
+    from assay.optimize import Status, optimize
     from assay.pipeline import check_output, check_settings
     from assay.runs import write_optimization
 
@@ -180,7 +188,7 @@ def command_optimize(args: argparse.Namespace) -> int:
         f"{result.status} after {result.iterations} iterations ({result.evaluations} evaluations) "
         f"in {result.run_time:.2f} s, {result.compile_time:.2f} s of it compiling"
     )
-    if result.status == "interrupted":
+    if result.status is Status.INTERRUPTED:
         print(f"interrupted: run the same command again to resume from {out}")
         return 130
     _print_design(problem, problem.design, result.design, out)
@@ -331,8 +339,10 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     import dataclasses
 
     from assay import _keys
-    from assay.cases import case_hooks, certified_metric
+    from assay.cases import certified_metric, load_case
     from assay.certify.certificate import certify, sensitivity
+    from assay.certify.folders import certificate_folder
+    from assay.certify.varied import varied_names
     from assay.pipeline import check_output, check_settings
     from assay.progress import SimulationProgress
     from assay.runs import read_design
@@ -357,14 +367,27 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     if args.design:
         found = read_design(args.design, problem, allow_code_change=args.allow_code_change)
         design, code_changes = found.design, found.code_changes
-    vary: list[str] | None = None
-    nominal = None
+    chosen = None
     if kind == "sensitivity":
-        study = case_hooks(args.case).sensitivity
-        vary, nominal, norm, caution = _sensitivity_names(args, problem, study)
+        chosen = varied_names(problem, args.vary or None, load_case(args.case).sensitivity)
+    vary = chosen.vary if chosen is not None else None
     # The certificate's folder is made when the first blocks are saved, so a command refused
     # before then leaves nothing behind.
-    out = check_output(args.out or _default_folder(args, problem, design, metric, vary))
+    out = check_output(
+        args.out
+        or certificate_folder(
+            args.command,
+            args.case,
+            _problem_options(args),
+            problem,
+            design,
+            metric=metric,
+            vary=vary,
+            seed=args.seed,
+            block_size=args.block_size,
+            precision=args.precision,
+        )
+    )
     # The streams of `assay run` with this seed: the same blocks, and a fit key that is no
     # block's key.
     stream = _keys.sensitivity_key if kind == "sensitivity" else _keys.certification_key
@@ -386,9 +409,11 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         threshold=args.threshold,
     )
     try:
-        if kind == "sensitivity":
-            certificate = sensitivity(problem, design, vary=vary, nominal=nominal, **common)
-            extra: dict[str, Any] = {"slope_norm": norm}
+        if chosen is not None:
+            certificate = sensitivity(
+                problem, design, vary=chosen.vary, nominal=chosen.nominal, **common
+            )
+            extra: dict[str, Any] = {"slope_norm": chosen.norm}
         else:
             certificate = certify(problem, design, **common)
             extra = {}
@@ -407,127 +432,10 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
         certificate = dataclasses.replace(certificate, provenance=provenance)
     path = certificate.save(out / f"certificate-{kind}.json")
     print(certificate.summary_table())
-    if kind == "sensitivity":
-        print(f"||Δφ||: {norm}" + (f"; {caution}" if caution else ""))
+    if chosen is not None:
+        print(f"||Δφ||: {chosen.norm}" + (f"; {chosen.caution}" if chosen.caution else ""))
     print(f"wrote {path}")
     return 0
-
-
-_SCALE_RATIO_LIMIT = 10.0
-"""How much the scales of the names `assay sensitivity` varies by default may differ.
-
-The slope |ΔJ| / ||Δφ|| takes the Euclidean norm over the varied names' entries as they are,
-unweighted. For a random pair the distance is then mostly the widest names' change: a metric
-that moves with a name r times narrower than the widest shows in the slopes of typical pairs
-about r times smaller than in its own units, and the constant certified mixes units at that
-ratio. Within a factor of 10 every name counts within an order of magnitude of its own scale;
-beyond it the names to vary must be chosen (`--vary`, or a case's `SENSITIVITY` study)."""
-
-
-def _name_scales(problem: Any, names: Sequence[str]) -> dict[str, float]:
-    """Each exogenous name's scale: the root mean square of its entries' standard deviations
-    (NaN where the distribution has no finite one)."""
-    import numpy as np
-
-    scales = {}
-    for name in names:
-        try:
-            variance = np.asarray(problem.exogenous[name].variance, dtype=np.float64)
-        except (AttributeError, NotImplementedError):
-            variance = np.array(np.nan)
-        scales[name] = float(np.sqrt(np.mean(variance)))
-    return scales
-
-
-def _sensitivity_names(
-    args: argparse.Namespace, problem: Any, study: Mapping[str, Any] | None
-) -> tuple[list[str] | None, Mapping[str, Any] | None, str, str | None]:
-    """The names `assay sensitivity` varies, the nominal values of the others, which norm the
-    slopes take, and a caution where the names' scales differ (`None` where they do not).
-
-    `--vary` names them, else the case's `SENSITIVITY` study, else every name that is not frozen,
-    which is refused when the names' scales differ by more than `_SCALE_RATIO_LIMIT` (or one of
-    them has no finite standard deviation).
-    """
-    import math
-
-    from assay.pipeline import SettingError
-
-    nominal = study.get("nominal") if study is not None else None
-    if args.vary:
-        vary = [name.strip() for name in args.vary.split(",") if name.strip()]
-        unknown = sorted(set(vary) - set(problem.exogenous))
-        if unknown or not vary:
-            raise SettingError(
-                "vary",
-                args.vary,
-                f"comma-separated exogenous names of {problem.name}: {sorted(problem.exogenous)}",
-                f"unknown: {unknown}" if unknown else "no name given",
-            )
-        names, chosen = sorted(set(vary)), "--vary"
-    elif study is not None:
-        vary = list(study["vary"])
-        names, chosen = sorted(set(vary)), "the case's SENSITIVITY study"
-    else:
-        vary, names, chosen = None, list(problem.varying), ""
-    scales = _name_scales(problem, names)
-    shown = ", ".join(f"{name} {scale:.3g}" for name, scale in scales.items())
-    finite = [scale for scale in scales.values() if math.isfinite(scale) and scale > 0]
-    ratio = max(finite) / min(finite) if len(finite) == len(scales) else math.inf
-    # float32 parameters (0.1 held as 0.100000001) must not decide a ratio at the limit
-    mixed = ratio > _SCALE_RATIO_LIMIT * (1 + 1e-6)
-    if mixed and not chosen:
-        differ = (
-            f"their scales (standard deviations) differ by {ratio:.3g}x, more than "
-            f"{_SCALE_RATIO_LIMIT:g}x"
-            if math.isfinite(ratio)
-            else "the scale of one of them is unknown (no finite standard deviation)"
-        )
-        raise UsageError(
-            f"without --vary every exogenous name of {problem.name} varies and the slopes "
-            f"take the unweighted Euclidean norm over all of them, but {differ} ({shown}); "
-            f"choose the names with --vary (all of them, --vary {','.join(names)}, accepts "
-            "the unweighted norm)"
-        )
-    norm = f"Euclidean over the entries of {', '.join(names)}, unweighted (scales: {shown})"
-    caution = (
-        f"the scales differ by {ratio:.3g}x (names chosen by {chosen}), so a change of the "
-        "widest names weighs most"
-        if mixed
-        else None
-    )
-    return vary, nominal, norm, caution
-
-
-def _default_folder(
-    args: argparse.Namespace, problem: Any, design: Any, metric: str, vary: Sequence[str] | None
-) -> Path:
-    """`runs/COMMAND-CASE-HASH`, the default folder of `certify` and `sensitivity`.
-
-    HASH (8 hex digits) is of what the stored blocks depend on: the case (a file by its full
-    path) and its options, the design, the metric, the varied names, the seed, the block size
-    and the precision. Two different certifications never share a folder, and the same command
-    finds its own blocks again to resume.
-    """
-    import hashlib
-
-    from assay.certify.sampling import design_hash
-
-    path, separator, factory = args.case.rpartition(":")
-    case = f"{Path(path).resolve()}:{factory}" if separator else args.case
-    identity = {
-        "case": case,
-        "options": _problem_options(args),
-        "design": design_hash(problem, design),
-        "metric": metric,
-        "vary": sorted(vary) if vary is not None else list(problem.varying),
-        "seed": args.seed,
-        "block_size": args.block_size,
-        "precision": args.precision,
-    }
-    text = json.dumps(identity, sort_keys=True, default=str)
-    digest = hashlib.sha256(text.encode()).hexdigest()[:8]
-    return Path("runs") / f"{args.command}-{Path(path or args.case).stem}-{digest}"
 
 
 def command_certify(args: argparse.Namespace) -> int:
@@ -538,91 +446,14 @@ def command_sensitivity(args: argparse.Namespace) -> int:
     return _certify_common(args, "sensitivity")
 
 
-def _rows(numbers: Sequence[int]) -> str:
-    """`row 3` or `rows 3, 17`: at most ten listed, then how many more."""
-    listed = ", ".join(str(number) for number in numbers[:10])
-    more = f" and {len(numbers) - 10} more" if len(numbers) > 10 else ""
-    return f"{'row' if len(numbers) == 1 else 'rows'} {listed}{more}"
-
-
-def _read_column(path: str, column: str | None, negate: bool):
-    """The numbers of one column of a CSV file with a header; empty cells are skipped.
-
-    Rows are counted as data rows from 1 (the first row under the header), blank lines
-    included, as a spreadsheet shows them below its header row.
-    """
-    import csv
-    import math
-
-    import numpy as np
-
-    try:
-        with open(path, newline="") as file:
-            table = list(csv.reader(file))
-    except FileNotFoundError:
-        raise UsageError(f"{path} does not exist") from None
-    except (UnicodeDecodeError, csv.Error) as error:
-        raise UsageError(f"{path} is not a CSV file: {error}") from None
-    except OSError as error:
-        raise UsageError(f"cannot read {path}: {error.strerror or error}") from None
-    while table and not table[0]:
-        table.pop(0)  # blank lines above the header
-    header, data = (table[0], table[1:]) if table else ([], [])
-    if not any(data):
-        raise UsageError(f"{path} has no data rows under a header")
-    if column is None:
-        if len(header) != 1:
-            raise UsageError(f"{path} has columns {header}: choose one with --column")
-        column = header[0]
-    if column not in header:
-        raise UsageError(f"{path} has no column {column!r}; its columns are {header}")
-    index = header.index(column)
-    values, not_numbers, nonfinite = [], [], []
-    for number, row in enumerate(data, start=1):
-        text = row[index].strip() if index < len(row) else ""
-        if not text:
-            continue
-        try:
-            value = float(text)
-        except ValueError:
-            not_numbers.append((number, text))
-            continue
-        if not math.isfinite(value):
-            nonfinite.append(number)
-        values.append(value)
-    counted = "data rows counted from 1 under the header"
-    if not_numbers:
-        numbers = [number for number, _ in not_numbers]
-        verb = "is" if len(numbers) == 1 else "are"
-        raise UsageError(
-            f"{path}: {_rows(numbers)} of column {column!r} {verb} not numbers "
-            f"(first: {not_numbers[0][1]!r}; {counted})"
-        )
-    if nonfinite:
-        verb = "is" if len(nonfinite) == 1 else "are"
-        raise UsageError(
-            f"{path}: {_rows(nonfinite)} of column {column!r} {verb} NaN or infinite "
-            f"({counted}); a GEV is fitted to finite maxima only"
-        )
-    if len(values) < 10:
-        raise UsageError(
-            f"column {column!r} of {path} has {len(values)} values; at least 10 needed"
-        )
-    array = np.array(values)
-    if np.ptp(array) == 0:
-        raise UsageError(f"column {column!r} of {path} is constant; a GEV cannot be fitted")
-    return -array if negate else array
-
-
 def command_fit_gev(args: argparse.Namespace) -> int:
-    import json
-
     from assay._keys import fit_key
     from assay.certify.gev import fit_gev
+    from assay.certify.maxima_csv import read_maxima_csv
     from assay.pipeline import check_settings
 
     check_settings(content=args.level, confidence=args.level, seed=args.seed)
-    values = _read_column(args.file, args.column, args.negate)
+    values = read_maxima_csv(args.file, args.column, negate=args.negate)
     fit = fit_gev(values, args.method, key=fit_key(args.seed))
     bound = fit.bound(content=args.level, confidence=args.level)
     record = {
@@ -674,9 +505,8 @@ def _parents(text: str | None, known: Sequence[str]) -> list[str]:
 
 
 def command_coverage(args: argparse.Namespace) -> int:
-    from assay._io import atomic_write_json
-    from assay._keys import coverage_key
-    from assay.certify.coverage import PARENTS, coverage_study
+    from assay.certify.coverage import PARENTS
+    from assay.certify.studies import coverage_studies
     from assay.pipeline import check_output, check_settings
 
     check_settings(
@@ -692,40 +522,24 @@ def command_coverage(args: argparse.Namespace) -> int:
         return _battery(args)
     parents = _parents(args.parents, list(PARENTS))
     out = check_output(args.out, kind="file") if args.out else None
-    results = _stored_coverage(out)
-    executor = _executor(args)
+    try:
+        results = coverage_studies(
+            parents,
+            seed=args.seed,
+            block_size=args.block_size,
+            blocks=args.blocks,
+            repetitions=args.repetitions,
+            content=args.level,
+            confidence=args.level,
+            method=args.method,
+            executor=_executor(args),
+            store=out,
+        )
+    except KeyboardInterrupt:
+        return _interrupted(out, "parents")
     rows = []
-    for index, parent in enumerate(parents):
-        identity = {
-            "block_size": args.block_size,
-            "blocks": args.blocks,
-            "repetitions": args.repetitions,
-            "content": args.level,
-            "confidence": args.level,
-            "method": args.method,
-            "seed": args.seed,
-            "key_index": index,
-        }
-        stored = results.get(parent)
-        if stored is None or any(stored.get(k) != v for k, v in identity.items()):
-            try:
-                result = coverage_study(
-                    parent,
-                    key=coverage_key(args.seed, index),
-                    block_size=args.block_size,
-                    blocks=args.blocks,
-                    repetitions=args.repetitions,
-                    content=args.level,
-                    confidence=args.level,
-                    method=args.method,
-                    executor=executor,
-                )
-            except KeyboardInterrupt:
-                return _interrupted(out, "parents")
-            results[parent] = {**result.to_dict(), "seed": args.seed, "key_index": index}
-            if out is not None:
-                atomic_write_json(out, results)
-        for rule, row in results[parent]["rules"].items():
+    for parent, result in results.items():
+        for rule, row in result["rules"].items():
             interval = f"[{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
             rows.append(
                 (parent, rule, row["fraction"], interval, row["absent"], row["median_ratio"])
@@ -743,32 +557,12 @@ def command_coverage(args: argparse.Namespace) -> int:
 
 def _battery(args: argparse.Namespace) -> int:
     """`assay coverage --battery NAME`: the stated bound on every parent, block size and count."""
-    from assay._io import atomic_write_json
-    from assay._keys import battery_key
-    from assay.certify.coverage import BATTERIES, BatteryCell, run_battery
+    from assay.certify.coverage import BATTERIES
+    from assay.certify.studies import read_battery_store, run_stored_battery
     from assay.pipeline import check_output
 
     out = check_output(args.out, kind="file") if args.out else None
-    identity = {"battery": args.battery, "level": args.level, "seed": args.seed}
-    done: dict[str, BatteryCell] = {}
-    if out is not None and out.is_file():
-        stored = json.loads(out.read_text(encoding="utf-8"))
-        if stored.get("identity") != identity:
-            raise UsageError(
-                f"{out} holds another battery ({stored.get('identity')}), not {identity}; "
-                "delete it or give another --out"
-            )
-        done = {name: BatteryCell.from_dict(cell) for name, cell in stored["cells"].items()}
-    cells: dict[str, BatteryCell] = dict(done)
-
-    def save(name: str, cell: BatteryCell) -> None:
-        cells[name] = cell
-        if out is not None:
-            atomic_write_json(
-                out,
-                {"identity": identity, "cells": {k: v.to_dict() for k, v in cells.items()}},
-            )
-
+    done = read_battery_store(out, args.battery, level=args.level, seed=args.seed)
     parents, sizes, counts, repetitions = BATTERIES[args.battery]
     print(
         f"battery {args.battery!r}: {len(parents)} parents x block sizes {list(sizes)} x "
@@ -777,13 +571,8 @@ def _battery(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     try:
-        cells = run_battery(
-            args.battery,
-            key=battery_key(args.seed),
-            content=args.level,
-            confidence=args.level,
-            done=done,
-            on_cell=save,
+        cells = run_stored_battery(
+            args.battery, seed=args.seed, level=args.level, store=out, done=done
         )
     except KeyboardInterrupt:
         return _interrupted(out, "cells")
@@ -794,7 +583,10 @@ def _battery(args: argparse.Namespace) -> int:
 
 
 def battery_table(cells: Mapping[str, Any]) -> str:
-    """The battery as a Markdown table, one row a cell (what the README shows)."""
+    """The battery as a Markdown table, one row a cell (what docs/soundness.md shows); for a
+    battery with the threshold model, the two methods side by side."""
+    if cells and all(cell.pot is not None for cell in cells.values()):
+        return _pot_battery_table(cells)
     lines = [
         "| parent | ξ | block size | blocks | coverage (95% interval) | median bound / truth "
         "| stated rule: calibrated / order / none | calibrated GEV alone |",
@@ -814,6 +606,30 @@ def battery_table(cells: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _pot_battery_table(cells: Mapping[str, Any]) -> str:
+    """The stated bound and the threshold model's bound on the same certificates."""
+
+    def coverage(rule: Any) -> str:
+        if not rule.present:
+            return "n/a"
+        return f"{rule.fraction:.3f} [{rule.ci_low:.3f}, {rule.ci_high:.3f}]"
+
+    lines = [
+        "| parent | ξ | block size | blocks | stated: coverage (95% interval) | stated: median "
+        "bound / truth | POT: coverage (95% interval) | POT: median bound / truth | POT: "
+        "no bound |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for cell in cells.values():
+        stated, pot = cell.stated, cell.pot
+        lines.append(
+            f"| {cell.parent} | {cell.xi:g} | {cell.block_size:,} | {cell.blocks:,} | "
+            f"{coverage(stated)} | {stated.median_ratio:.3f} | {coverage(pot)} | "
+            f"{pot.median_ratio:.3f} | {pot.absent} |"
+        )
+    return "\n".join(lines)
+
+
 def _interrupted(out: str | Path | None, items: str) -> int:
     """Say what an interrupted study kept and how to resume; the exit status for Ctrl-C."""
     if out:
@@ -822,20 +638,6 @@ def _interrupted(out: str | Path | None, items: str) -> int:
         kept = f"nothing was kept (give --out FILE to keep finished {items})"
     print(f"interrupted; {kept}", file=sys.stderr)
     return 130
-
-
-def _stored_coverage(out: Path | None) -> dict[str, Any]:
-    """The parents a previous `assay coverage --out` finished (each checked against the
-    settings before it is reused)."""
-    if out is None or not out.exists():
-        return {}
-    try:
-        stored = json.loads(out.read_text())
-        if not isinstance(stored, dict):
-            raise ValueError
-    except (OSError, ValueError):
-        raise UsageError(f"cannot read {out}; delete it or choose another --out") from None
-    return stored
 
 
 def _seeds(text: str) -> list[int]:
@@ -980,7 +782,7 @@ def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
 
 _METRIC_HELP = (
     "the metric to certify, also the one whose slopes a sensitivity bounds (default: the case's "
-    "CERTIFY_METRIC, else cost)"
+    "certify_metric, else cost)"
 )
 """One help text for `--metric` in every command: the rule of `assay.cases.certified_metric`."""
 _FIT_HELP = "how the GEV is fitted: maximum likelihood (mle, the default) or NUTS (bayes)"
@@ -991,6 +793,7 @@ _CERTIFY_SEED_HELP = "random seed; with the seed of an `assay run`, its blocks a
 def build_parser() -> argparse.ArgumentParser:
     """The `assay` argument parser with every subcommand."""
     from assay import __version__
+    from assay.certify.fit_methods import FIT_METHODS
 
     parser = argparse.ArgumentParser(
         prog="assay",
@@ -1025,11 +828,13 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--config", help="a run.toml, or a run directory to reproduce")
         _add_optimize_options(sub)
         _add_sampling_options(sub)
-        sub.add_argument("--fit", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+        sub.add_argument("--fit", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
         sub.add_argument("--metric", help=_METRIC_HELP)
         _add_executor_options(sub)
         sub.add_argument("--out", help="run directory (default runs/CASE)")
         sub.set_defaults(handler=handler, **dict.fromkeys(_RUN_SETTINGS))
+
+    from assay.certify.varied import SCALE_RATIO_LIMIT
 
     for name, handler, text in [
         ("certify", command_certify, "bound the worst case of a metric (Algorithm 1)"),
@@ -1047,7 +852,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         sub.add_argument("--metric", help=_METRIC_HELP)
         _add_sampling_options(sub)
-        sub.add_argument("--method", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+        sub.add_argument("--method", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
         sub.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)
         sub.add_argument("--seed", type=int, default=0, help=_CERTIFY_SEED_HELP)
         sub.add_argument(
@@ -1059,9 +864,9 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "sensitivity":
             sub.add_argument(
                 "--vary",
-                help="comma-separated exogenous names (default: the case's SENSITIVITY study, "
+                help="comma-separated exogenous names (default: the case's sensitivity study, "
                 "else every name, refused when their scales differ by more than "
-                f"{_SCALE_RATIO_LIMIT:g}x); the others are held at the case's nominal values. "
+                f"{SCALE_RATIO_LIMIT:g}x); the others are held at the case's nominal values. "
                 "The slopes' norm is Euclidean over the varied names' entries, unweighted",
             )
         _add_executor_options(sub)
@@ -1071,7 +876,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("file", help="a CSV file with a header row")
     fit.add_argument("--column", help="column name (needed when there are several)")
     fit.add_argument("--negate", action="store_true", help="fit -x (minima as maxima)")
-    fit.add_argument("--method", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+    fit.add_argument("--method", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
     fit.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)
     fit.add_argument(
         "--seed",
@@ -1099,7 +904,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     coverage.add_argument("--block-size", type=int, default=1000, help="draws per block (1000)")
     coverage.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)
-    coverage.add_argument("--method", choices=("mle", "bayes"), default="mle", help=_FIT_HELP)
+    coverage.add_argument("--method", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
     coverage.add_argument("--seed", type=int, default=0, help="random seed of the study (0)")
     coverage.add_argument("--out", help="write the study as JSON here")
     _add_executor_options(coverage)

@@ -16,8 +16,8 @@ class SinglePrecisionNormal(dist.Normal):
     """A normal distribution whose draws are made and returned in float32.
 
     Certification draws hundreds of millions of noise values; under float64 (`jax_enable_x64`)
-    a float64 normal draw took 28 ns on this project's CPU against 12 ns for `jax.random.normal`
-    in float32 and 7 ns here. Noise for a simulation needs no more than float32's seven digits,
+    a float64 normal draw costs much more than a float32 one, and this class's draws cost less
+    still (docs/performance.md). Noise for a simulation needs no more than float32's seven digits,
     so a case whose cost is dominated by drawing noise can use this in place of
     `numpyro.distributions.Normal`; the simulator casts the draws to its own precision.
     Densities are those of `Normal`.
@@ -25,8 +25,8 @@ class SinglePrecisionNormal(dist.Normal):
     The draws are inverse-error-function transforms of uniforms made from 23 random mantissa
     bits each, as `jax.random.normal` makes them. Under float64 the bits come as 64-bit words
     split in two: JAX's (partitionable) threefry then hashes once per two variates, not once per
-    variate, which halved the cost of the bits. The hash is written out round by round here
-    (`_threefry2x32`), to the same bits as `jax.random.bits`: 4.7x faster on XLA:CPU.
+    variate. The hash is written out round by round here (`_threefry2x32`): the same bits as
+    `jax.random.bits`, faster on XLA:CPU.
 
     Example:
         >>> SinglePrecisionNormal(0.0, 1.0).sample(jax.random.key(0), (3,)).dtype
@@ -38,7 +38,7 @@ class SinglePrecisionNormal(dist.Normal):
         inner = self.batch_shape + self.event_shape
         count, size = math.prod(sample_shape), math.prod(inner)
         # Scaled with the sample axis minor, then transposed: XLA:CPU scaled a (draws, 180)
-        # array by a (180,) scale at a third of the speed of this layout.
+        # array by a (180,) scale more slowly than this layout.
         standard = _standard_normal_float32(key, (size, count))
         loc = jnp.broadcast_to(jnp.asarray(self.loc, jnp.float32), inner).reshape(size, 1)
         scale = jnp.broadcast_to(jnp.asarray(self.scale, jnp.float32), inner).reshape(size, 1)
@@ -56,8 +56,8 @@ def _threefry2x32(key: jax.Array, x0: jax.Array, x1: jax.Array) -> tuple[jax.Arr
 
     The algorithm of Salmon et al., "Parallel random numbers: as easy as 1, 2, 3" (SC 2011),
     which `jax.random` uses for its default keys, written out round by round: on XLA:CPU JAX
-    runs its rounds as a loop over whole arrays, which made 32 random bits cost 4.2 ns here;
-    written out, XLA fuses the hash into one elementwise kernel (0.9 ns).
+    runs its rounds as a loop over whole arrays; written out, XLA fuses the hash into one
+    elementwise kernel, much faster (docs/performance.md).
     """
     words = jax.random.key_data(key)
     k0, k1 = words[..., 0], words[..., 1]

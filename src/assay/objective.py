@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import jax
 import jax.numpy as jnp
 
 from assay._types import Design, Exogenous
-
-if TYPE_CHECKING:
-    from assay.problem import DesignProblem
+from assay.problem import DesignProblem, variance_regularized
 
 __all__ = ["objective_terms"]
 
@@ -24,15 +20,11 @@ def objective_terms(
 ) -> tuple[jax.Array, tuple[jax.Array, jax.Array, jax.Array]]:
     """The objective with what it is made of: `(objective, (mean, variance, costs))`.
 
-    objective = mean_i J_i + variance_weight * sum_i (J_i - mean)^2 / (N - 1), the paper's eq. 2.
+    The costs of the batch, regularized by `assay.problem.variance_regularized` (eq. 2).
     """
     costs = problem.evaluate(design, phis, "cost", chunk_size)
-    mean = jnp.mean(costs)
-    if costs.shape[0] > 1:
-        variance = jnp.sum((costs - mean) ** 2) / (costs.shape[0] - 1)
-    else:
-        variance = jnp.zeros_like(mean)
-    return mean + variance_weight * variance, (mean, variance, costs)
+    value, (mean, variance) = variance_regularized(costs, variance_weight)
+    return value, (mean, variance, costs)
 
 
 GRADIENTS = ("ad", "fd")

@@ -30,10 +30,11 @@ import numpy as np
 from assay import _keys
 from assay._io import atomic_write_bytes, atomic_write_json
 from assay._precision import check_precision
-from assay.cases import case_hooks, certified_metric, load_problem
+from assay.cases import SensitivityStudy, certified_metric, load_case, load_problem
 from assay.certify.certificate import Certificate, certify, sensitivity
+from assay.certify.fit_methods import FIT_METHODS
 from assay.objective import GRADIENTS
-from assay.optimize import CONSTRAINED_METHODS, METHODS, optimize
+from assay.optimize import CONSTRAINED_METHODS, METHODS, Status, optimize
 from assay.problem import DesignProblem
 from assay.report.html import write_report
 from assay.runs import now, versions, write_optimization
@@ -135,7 +136,7 @@ _SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda v: v in ("double", "single"),
         '"double" or "single" (float32 certification)',
     ),
-    "fit": (lambda v: v in ("mle", "bayes"), '"mle" (maximum likelihood) or "bayes" (NUTS)'),
+    "fit": (lambda v: v in FIT_METHODS, '"mle" (maximum likelihood) or "bayes" (NUTS)'),
     "content": (_level, "a number in (0, 1), e.g. 0.97"),
     "confidence": (_level, "a number in (0, 1), e.g. 0.97"),
     "threshold": (
@@ -255,7 +256,7 @@ class RunConfig:
         gradient: "ad" or "fd".
         seed: the seed every stage's key derives from.
         max_iterations: the optimizer's iteration limit.
-        metric: the metric to certify (None: the case's `CERTIFY_METRIC`, else "cost"; see
+        metric: the metric to certify (None: the case's `certify_metric`, else "cost"; see
             `assay.cases.certified_metric`).
         blocks: block maxima to fit.
         block_size: simulations per block.
@@ -360,13 +361,13 @@ class RunConfig:
         return load_problem(self.case, **self.options)
 
     def certified_metric(self) -> str:
-        """The metric to certify: `metric`, else the case's `CERTIFY_METRIC`, else "cost"
+        """The metric to certify: `metric`, else the case's `certify_metric`, else "cost"
         (`assay.cases.certified_metric`, the rule of every command)."""
         return certified_metric(self.case, self.metric)
 
-    def sensitivity_study(self) -> Mapping[str, Any] | None:
-        """The case's `SENSITIVITY` study ({"vary": names, "nominal": values}), if it has one."""
-        return case_hooks(self.case).sensitivity
+    def sensitivity_study(self) -> SensitivityStudy | None:
+        """The case's sensitivity study (`Case.sensitivity`), if it has one."""
+        return load_case(self.case).sensitivity
 
 
 def _toml_value(value: Any) -> str:
@@ -421,7 +422,7 @@ def run(
         checkpoint=out / "optimize-checkpoint.npz",
     )
     write_optimization(out, problem, result, config.case, config.options)
-    if result.status == "interrupted":
+    if result.status is Status.INTERRUPTED:
         raise KeyboardInterrupt
 
     started = time.perf_counter()
@@ -454,13 +455,13 @@ def run(
         certificates[label].save(out / f"certificate-{label}.json")
     study = config.sensitivity_study()
     if study is not None:
-        logger.info("sensitivity of the optimized design to %s", ", ".join(study["vary"]))
+        logger.info("sensitivity of the optimized design to %s", ", ".join(study.vary))
         certificates["sensitivity"] = sensitivity(
             problem,
             result.design,
             key=_keys.sensitivity_key(config.seed),
-            vary=study["vary"],
-            nominal=study.get("nominal"),
+            vary=study.vary,
+            nominal=study.nominal,
             store=out / "maxima-sensitivity.npz",
             progress=_stage_progress(progress, "sensitivity"),
             **common,
@@ -548,7 +549,7 @@ def write_worst_runs(
     back from `maxima-LABEL.npz` (nothing is sampled again) and the `WORST_RUNS` worst blocks
     re-simulated (`assay.certify.worst.worst_runs`). `worst_runs.json` maps each label to
     `WorstRuns.to_dict()` plus `"figures"`, the files (relative to `out`) of the worst runs'
-    figures: when the case has a `run_figure(problem, design, exogenous, **options)` hook
+    figures: when the case has a `Case.run_figure(problem, design, exogenous, **options)`
     (one run's draws, without a batch axis, to a matplotlib Figure; it gets the case options
     it names), `worst_runs/LABEL-RANK.png` for each worst run of a worst-case certificate
     (rank 1 is the worst; a sensitivity certificate's worst runs are pairs, which the hook
@@ -572,7 +573,7 @@ def write_worst_runs(
     from assay.certify.sampling import block_maxima, slope_maxima
     from assay.certify.worst import worst_runs
 
-    hook = case_hooks(config.case).run_figure
+    hook = load_case(config.case).run_figure
     record: dict[str, Any] = {}
     for label, design in designs.items():
         path = out / f"certificate-{label}.json"
@@ -593,7 +594,8 @@ def write_worst_runs(
                 raise ValueError(f"its block maxima store {store.name} is missing")
             if certificate.kind == "sensitivity":
                 key = _keys.sensitivity_key(config.seed)
-                nominal = (config.sensitivity_study() or {}).get("nominal")
+                study = config.sensitivity_study()
+                nominal = study.nominal if study is not None else None
                 sample = slope_maxima(
                     problem, design, key=key, vary=certificate.vary, nominal=nominal, **sampled
                 )
@@ -624,7 +626,7 @@ def write_worst_runs(
 def write_figures(
     config: RunConfig, problem: DesignProblem, designs: dict[str, Any], out: Path
 ) -> list[Path]:
-    """The case's own figures (its `figures` hook) and the certificates' CDFs, as PNG files."""
+    """The case's own figures (`Case.figures`) and the certificates' CDFs, as PNG files."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -647,7 +649,7 @@ def write_figures(
         figures["sensitivity-cdf.png"] = plot_certificate_cdf(
             Certificate.load(out / "certificate-sensitivity.json")
         )
-    hook = case_hooks(config.case).figures
+    hook = load_case(config.case).figures
     if hook is not None:
         key = _keys.figures_key(config.seed)
         figures.update(hook(problem, designs, key, **_options_taken(hook, config.options)))

@@ -13,7 +13,6 @@ import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
 
 from assay._types import Constraints, Cost, Design, Exogenous, Key, Metrics, Simulator, Trace
-from assay.objective import objective_terms
 
 __all__ = [
     "DesignProblem",
@@ -22,6 +21,7 @@ __all__ = [
     "format_entries",
     "independent_draws",
     "path_name",
+    "variance_regularized",
 ]
 
 
@@ -101,6 +101,28 @@ def independent_draws(
         with jax.numpy_rank_promotion("allow"):
             draws[name] = exogenous[name].sample(jax.random.fold_in(key, index), (n,))
     return draws
+
+
+def variance_regularized(
+    costs: jax.Array, variance_weight: float
+) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
+    """The objective of a batch of costs, the paper's eq. 2: `(objective, (mean, variance))`.
+
+    objective = mean_i J_i + variance_weight * sum_i (J_i - mean)^2 / (N - 1); the variance of a
+    single cost is 0. `DesignProblem.objective` and the optimizer's gradients
+    (`assay.objective`) both take it from here.
+
+    Example:
+        >>> value, (mean, variance) = variance_regularized(jnp.array([1.0, 3.0]), 0.5)
+        >>> float(mean), float(variance), float(value)
+        (2.0, 2.0, 3.0)
+    """
+    mean = jnp.mean(costs)
+    if costs.shape[0] > 1:
+        variance = jnp.sum((costs - mean) ** 2) / (costs.shape[0] - 1)
+    else:
+        variance = jnp.zeros_like(mean)
+    return mean + variance_weight * variance, (mean, variance)
 
 
 def check_key(key: Any) -> jax.Array:
@@ -601,4 +623,5 @@ class DesignProblem:
             >>> bool(jnp.isclose(value, costs.mean() + 0.1 * costs.var(ddof=1)))
             True
         """
-        return objective_terms(self, design, phis, variance_weight, chunk_size)[0]
+        costs = self.evaluate(design, phis, "cost", chunk_size)
+        return variance_regularized(costs, variance_weight)[0]

@@ -24,9 +24,9 @@ from assay._io import atomic_write_json
 from assay._keys import optimization_key
 from assay._types import Design
 from assay.cases import load_problem
-from assay.certify.sampling import _check_problem_spec
 from assay.executors import Executor, LocalExecutor, load_cached
 from assay.optimize import NonFiniteObjectiveError, optimize
+from assay.shipping import check_problem_spec
 
 __all__ = ["SweepResult", "SweepRow", "sweep"]
 
@@ -197,7 +197,7 @@ def sweep(
         [0, 1]
     """
     began = time.perf_counter()
-    checked = _check_problem_spec((spec, dict(options or {})))
+    checked = check_problem_spec((spec, dict(options or {})))
     assert checked is not None
     spec, options = checked[0], dict(checked[1])
     load_problem(spec, **options)  # a bad spec or option fails here, before any task runs

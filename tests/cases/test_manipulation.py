@@ -91,9 +91,9 @@ def test_exogenous_ranges(corrected):
 
 
 def test_sensitivity_nominal_freezes_everything_else(corrected):
-    assert m.CERTIFY_METRIC in corrected.metric_functions
-    frozen = corrected.freeze(**m.SENSITIVITY["nominal"])
-    assert frozen.varying == sorted(m.SENSITIVITY["vary"])
+    assert m.CASE.certify_metric in corrected.metric_functions
+    frozen = corrected.freeze(**m.CASE.sensitivity.nominal)
+    assert frozen.varying == sorted(m.CASE.sensitivity.vary)
 
 
 def test_bad_variant():
@@ -145,7 +145,7 @@ def test_trace_shapes(traces):
 
 def test_nominal_start_does_not_move_the_box(corrected, batch):
     # Robots exactly touching the box and at rest: no contact force, nothing moves in settling.
-    phis = sample(corrected.freeze(**m.SENSITIVITY["nominal"]), jax.random.key(2), 1)
+    phis = sample(corrected.freeze(**m.CASE.sensitivity.nominal), jax.random.key(2), 1)
     trace = one(batch(corrected.design, phis))
     np.testing.assert_allclose(trace.settled, 0.0, atol=1e-12)
     np.testing.assert_allclose(trace.target, [0.3, 0.3, 0.3], atol=1e-12)
@@ -180,7 +180,7 @@ def test_paper_variant_draws_every_uniform_at_one_quantile(corrected):
 def test_paper_variant_keeps_frozen_names_frozen():
     # The sensitivity study freezes mass and target: the shared quantile must not move them,
     # and the varied frictions stay correlated, so slopes divide by what was simulated.
-    frozen = m.problem("paper").freeze(**m.SENSITIVITY["nominal"])
+    frozen = m.problem("paper").freeze(**m.CASE.sensitivity.nominal)
     draws = sample(frozen, jax.random.key(4), 20)
     np.testing.assert_array_equal(draws["box_mass"], 1.0)
     np.testing.assert_array_equal(draws["desired_pose"], np.full((20, 3), 0.3))

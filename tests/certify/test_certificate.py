@@ -2,6 +2,9 @@
 
 import json
 import math
+import os
+import re
+import stat
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +15,7 @@ import scipy.stats
 
 from assay.certify import certificate as certificate_module
 from assay.certify.certificate import RULES, Certificate, certify, sensitivity
+from assay.certify.fit_methods import MLE, Bayes
 from assay.certify.gev import fit_gev
 from assay.certify.rules import rule_description
 from assay.certify.sampling import block_maxima, design_hash
@@ -280,7 +284,14 @@ def test_constant_maxima_state_the_order_statistic_or_no_bound():
     assert "at or below -3" in many.statement
 
 
-def test_a_bayesian_fit_gets_a_key_derived_from_the_certificate_key(monkeypatch):
+@pytest.mark.parametrize(
+    ("method", "fit_options"),
+    [("bayes", {"chains": 2}), (Bayes(chains=2), None)],
+    ids=["name-and-options", "value"],
+)
+def test_a_bayesian_fit_gets_a_key_derived_from_the_certificate_key(
+    monkeypatch, method, fit_options
+):
     seen = {}
 
     def spy(data, method="mle", *, key=None, **options):
@@ -295,12 +306,72 @@ def test_a_bayesian_fit_gets_a_key_derived_from_the_certificate_key(monkeypatch)
         blocks=20,
         block_size=20,
         holdout=0,
-        method="bayes",
-        fit_options={"chains": 2},
+        method=method,
+        fit_options=fit_options,
     )
     expected = jax.random.key_data(jax.random.fold_in(jax.random.key(4), 2**32 - 1))
-    assert seen["method"] == "bayes"
-    assert seen["options"] == {"chains": 2}
+    assert seen["method"] == Bayes(chains=2)
+    assert seen["options"] == {}
     np.testing.assert_array_equal(jax.random.key_data(seen["key"]), expected)
     assert result.provenance["fit_key_data"] == np.asarray(expected).tolist()
     assert result.provenance["method"] == "bayes"
+    assert result.provenance["fit_options"] == {
+        "chains": 2,
+        "warmup": 1000,
+        "draws": 2000,
+        "target_accept": 0.95,
+    }
+
+
+def test_a_method_value_certifies_as_its_name(certificate):
+    by_value = certify(
+        simple_problem(),
+        DESIGN,
+        key=jax.random.key(3),
+        blocks=80,
+        block_size=50,
+        holdout=40,
+        method=MLE(),
+    )
+    assert by_value.bounds == certificate.bounds
+    assert by_value.fit.to_dict() == certificate.fit.to_dict()
+    assert by_value.provenance["method"] == certificate.provenance["method"] == "mle"
+    assert by_value.provenance["fit_options"] == {}
+
+
+@pytest.mark.parametrize(
+    ("method", "fit_options", "message"),
+    [
+        (Bayes(), {"draws": 500}, "draws=500 was given beside method=Bayes("),
+        ("mle", {"chains": 2}, "chains is an option of Bayes, not of 'mle'"),
+        ("bayes", {"chains": 0}, "chains must be an integer >= 1, got 0"),
+        (MLE, None, "got the class MLE: pass method=MLE()"),
+    ],
+)
+def test_the_fit_method_is_checked_before_any_simulation(monkeypatch, method, fit_options, message):
+    def refuse(*args, **kwargs):
+        raise AssertionError("blocks were simulated before the fit method was checked")
+
+    monkeypatch.setattr(certificate_module, "block_maxima", refuse)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        certify(
+            simple_problem(),
+            DESIGN,
+            key=jax.random.key(0),
+            blocks=10,
+            block_size=5,
+            holdout=0,
+            method=method,
+            fit_options=fit_options,
+        )
+
+
+def test_a_saved_certificate_is_an_ordinary_file_with_nothing_left_beside_it(certificate, tmp_path):
+    before = os.umask(0o022)
+    try:
+        path = certificate.save(tmp_path / "deep" / "certificate.json")
+    finally:
+        os.umask(before)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644  # not mkstemp's private 0600
+    assert sorted(p.name for p in path.parent.iterdir()) == ["certificate.json"]
+    assert path.read_text() == json.dumps(certificate.to_dict(), indent=1) + "\n"

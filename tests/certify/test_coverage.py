@@ -9,7 +9,16 @@ import pytest
 import scipy.special
 import scipy.stats
 
-from assay.certify.coverage import BATTERIES, PARENTS, battery_cell, coverage_study, run_battery
+from assay.certify import coverage
+from assay.certify.coverage import (
+    BATTERIES,
+    PARENTS,
+    BatteryCell,
+    battery_cell,
+    coverage_study,
+    run_battery,
+)
+from assay.certify.fit_methods import MLE, Bayes
 
 
 @pytest.mark.parametrize("name", ["exponential", "gev0.2", "pareto"])
@@ -42,6 +51,35 @@ def test_small_study_and_validation():
         coverage_study("gev0", key=jax.random.key(0), rules=("magic",))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="blocks"):
         coverage_study("gev0", key=jax.random.key(0), blocks=5)
+    with pytest.raises(ValueError, match="method must be 'mle' or 'bayes'"):
+        coverage_study("gev0", key=jax.random.key(0), method="moments")
+
+
+def test_a_method_value_studies_as_its_name():
+    study = dict(key=jax.random.key(5), repetitions=3, blocks=30, rules=("coherent", "paper"))
+    by_name = coverage_study("gev0", method="mle", **study)
+    by_value = coverage_study("gev0", method=MLE(), **study)
+    assert by_value.to_dict() == by_name.to_dict()
+    assert (by_value.method, by_value.fit_options) == ("mle", {})
+
+
+def test_a_bayes_study_gives_each_repetition_its_own_fit_key(monkeypatch):
+    seen = []
+    real = coverage.fit_gev
+
+    def spy(data, method, *, key=None):
+        seen.append((method, None if key is None else jax.random.key_data(key).tolist()))
+        return real(data, "mle")  # NUTS itself is tested with the GEV fits
+
+    monkeypatch.setattr(coverage, "fit_gev", spy)
+    method = Bayes(chains=2, draws=100)
+    result = coverage_study(
+        "gev0", key=jax.random.key(5), repetitions=2, blocks=30, rules=("paper",), method=method
+    )
+    assert [m for m, _ in seen] == [method, method]
+    keys = [k for _, k in seen]
+    assert None not in keys and keys[0] != keys[1]
+    assert result.method == "bayes" and result.fit_options == method.settings()
 
 
 @pytest.mark.slow
@@ -125,3 +163,34 @@ def test_unknown_battery_and_parent():
         run_battery("huge", key=jax.random.key(0))
     with pytest.raises(ValueError, match="the known parents are"):
         battery_cell("cauchy", key=jax.random.key(0), block_size=10, blocks=20, repetitions=2)
+
+
+def test_a_pot_battery_cell_bounds_the_same_blocks_with_both_methods():
+    from assay.certify.pot import top_order_statistics
+    from assay.certify.rules import guarded_bounds
+
+    key = jax.random.key(5)
+    cell = battery_cell("exponential", key=key, block_size=100, blocks=60, repetitions=3, pot=True)
+    assert cell.pot is not None and cell.pot.present + cell.pot.absent == 3
+    assert BatteryCell.from_dict(cell.to_dict()) == cell
+    # The stated bound is fitted to the maxima of the very blocks the threshold model sees:
+    # repetition r's top runs, drawn from fold_in(key, r).
+    law = PARENTS["exponential"]
+    maxima = np.stack(
+        [
+            top_order_statistics(
+                jax.random.fold_in(key, r),
+                blocks=60,
+                block_size=100,
+                k=16,
+                tail_quantile=law.tail_quantile,
+            )[:, 0]
+            for r in range(3)
+        ]
+    )
+    stated = [s.bound for s in guarded_bounds(maxima, 0.97, 0.97)]
+    assert cell.stated.present == sum(b is not None for b in stated)
+    assert cell.stated.holding == sum(b >= cell.true_quantile for b in stated if b is not None)
+    plain = battery_cell("exponential", key=key, block_size=100, blocks=60, repetitions=3)
+    assert plain.pot is None and BatteryCell.from_dict(plain.to_dict()) == plain
+    assert "pot" in BATTERIES and all(p in PARENTS for p in BATTERIES["pot"][0])

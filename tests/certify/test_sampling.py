@@ -539,8 +539,8 @@ def test_a_store_without_top_values_is_refused(problem, key, tmp_path, monkeypat
     # a store that keeps another number of top values is refused the same way
     other = tmp_path / "other.npz"
     # (`assay.certify` is also the name of a function in `assay`: import the module by name)
-    sampling = importlib.import_module("assay.certify.sampling")
-    monkeypatch.setattr(sampling, "TOP_VALUES", 8)
+    planning = importlib.import_module("assay.certify.planning")  # where a job's top count is
+    monkeypatch.setattr(planning, "TOP_VALUES", 8)
     assert block_maxima(problem, DESIGN, store=other, **run).top.shape == (3, 8)
     monkeypatch.undo()
     with pytest.raises(ValueError, match=r"shape \(3, 8\).*keeps the 16 largest"):

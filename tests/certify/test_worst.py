@@ -8,7 +8,8 @@ import numpy as np
 import numpyro.distributions as dist
 import pytest
 
-from assay.certify.sampling import _plan, block_maxima, slope_maxima
+from assay.certify.planning import plan
+from assay.certify.sampling import block_maxima, slope_maxima
 from assay.certify.worst import WorstRuns, worst_runs
 from assay.problem import DesignProblem
 
@@ -44,7 +45,7 @@ def block_values(p, block, size, **kwargs):
 @pytest.mark.parametrize("block_size", [40, 300])  # 300: blocks run in groups of 4
 def test_worst_runs_are_the_runs_of_the_largest_maxima(block_size):
     p = problem()
-    assert _plan(p, DESIGN, block_size, 10, 1, None, 1)[1].group == (1 if block_size < 256 else 4)
+    assert plan(p, DESIGN, block_size, 10, 1, None, 1)[1].group == (1 if block_size < 256 else 4)
     sample = block_maxima(p, DESIGN, key=KEY, blocks=10, block_size=block_size, start=3)
     worst = worst_runs(p, DESIGN, KEY, sample, count=5)
     order = np.argsort(-sample.maxima)[:5]

@@ -21,16 +21,6 @@ def linear_noise_problem(**overrides):
     return assay.DesignProblem(jnp.array([0.0]), **arguments)
 
 
-def rosenbrock_problem():
-    """A robust Rosenbrock valley: enough iterations to interrupt and resume."""
-    return assay.DesignProblem(
-        jnp.array([-1.2, 1.0]),
-        exogenous={"phi": dist.Normal(0.0, 0.1)},
-        simulate=lambda theta, phi: theta * (1.0 + phi["phi"]),
-        cost=lambda x: (1.0 - x[0]) ** 2 + 100.0 * (x[1] - x[0] ** 2) ** 2,
-    )
-
-
 def saa_optimum(phis, weight):
     # d/dθ [mean((θ-1)^2 + θφ) + λ θ^2 s^2] = 2(θ - 1) + φ̄ + 2λθ s^2 = 0.
     phi = np.asarray(phis["phi"])
@@ -106,8 +96,8 @@ def test_adam_with_projection_and_resampling(key):
     assert result.iterations == 200
 
 
-def test_ad_gradient_matches_finite_differences(key):
-    problem = rosenbrock_problem()
+def test_ad_gradient_matches_finite_differences(rosenbrock, key):
+    problem = rosenbrock()
     phis = problem.sample_exogenous(key, 32)
     flat = jnp.array([0.3, -0.4])
     _, ad, _ = make_value_and_grad(problem, 0.1, "ad")(flat, phis)
@@ -116,16 +106,16 @@ def test_ad_gradient_matches_finite_differences(key):
     check_grads(lambda x: problem.objective(x, phis, 0.1), (flat,), order=2, modes=("rev",))
 
 
-def test_same_key_gives_identical_bits(key):
-    first = assay.optimize(rosenbrock_problem(), key=key, samples=16)
-    second = assay.optimize(rosenbrock_problem(), key=key, samples=16)
+def test_same_key_gives_identical_bits(rosenbrock, key):
+    first = assay.optimize(rosenbrock(), key=key, samples=16)
+    second = assay.optimize(rosenbrock(), key=key, samples=16)
     assert np.array_equal(first.design, second.design)
     assert first.objective == second.objective
     assert [r.objective for r in first.history] == [r.objective for r in second.history]
 
 
-def test_resume_from_checkpoint_equals_uninterrupted_run(key, tmp_path):
-    uninterrupted = assay.optimize(rosenbrock_problem(), key=key, samples=16)
+def test_resume_from_checkpoint_equals_uninterrupted_run(rosenbrock, key, tmp_path):
+    uninterrupted = assay.optimize(rosenbrock(), key=key, samples=16)
     assert uninterrupted.iterations > 10
 
     def interrupt(record):
@@ -134,7 +124,7 @@ def test_resume_from_checkpoint_equals_uninterrupted_run(key, tmp_path):
 
     checkpoint = tmp_path / "run.npz"
     stopped = assay.optimize(
-        rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint, callback=interrupt
+        rosenbrock(), key=key, samples=16, checkpoint=checkpoint, callback=interrupt
     )
     assert stopped.status == "interrupted"
     assert checkpoint.exists()
@@ -142,7 +132,7 @@ def test_resume_from_checkpoint_equals_uninterrupted_run(key, tmp_path):
 
     with np.load(checkpoint) as saved:
         first_seconds = saved["seconds"]
-    resumed = assay.optimize(rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint)
+    resumed = assay.optimize(rosenbrock(), key=key, samples=16, checkpoint=checkpoint)
     assert np.array_equal(resumed.design, uninterrupted.design)
     assert resumed.objective == uninterrupted.objective
     assert resumed.iterations == uninterrupted.iterations
@@ -155,11 +145,11 @@ def test_resume_from_checkpoint_equals_uninterrupted_run(key, tmp_path):
     assert resumed.history[4].elapsed >= first_seconds[: resumed.history[4].evaluations].sum()
 
 
-def test_checkpoint_of_another_run_is_refused(key, tmp_path):
+def test_checkpoint_of_another_run_is_refused(rosenbrock, key, tmp_path):
     checkpoint = tmp_path / "run.npz"
-    assay.optimize(rosenbrock_problem(), key=key, samples=16, checkpoint=checkpoint)
+    assay.optimize(rosenbrock(), key=key, samples=16, checkpoint=checkpoint)
     with pytest.raises(ValueError, match="another run"):
-        assay.optimize(rosenbrock_problem(), key=key, samples=32, checkpoint=checkpoint)
+        assay.optimize(rosenbrock(), key=key, samples=32, checkpoint=checkpoint)
 
 
 def test_objective_and_gradient_compile_once(key):
@@ -181,17 +171,17 @@ def test_objective_and_gradient_compile_once(key):
     assert len(traces) == 2
 
 
-def test_callback_can_stop_the_run(key):
+def test_callback_can_stop_the_run(rosenbrock, key):
     result = assay.optimize(
-        rosenbrock_problem(), key=key, samples=16, callback=lambda record: record.iteration >= 3
+        rosenbrock(), key=key, samples=16, callback=lambda record: record.iteration >= 3
     )
     assert result.status == "stopped"
     assert result.iterations == 3
     assert [r.iteration for r in result.history] == [1, 2, 3]
 
 
-def test_result_fields(key):
-    result = assay.optimize(rosenbrock_problem(), key=key, samples=16, max_iterations=5)
+def test_result_fields(rosenbrock, key):
+    result = assay.optimize(rosenbrock(), key=key, samples=16, max_iterations=5)
     assert result.status == "max_iterations"
     assert not result.success
     assert result.iterations == 5
@@ -222,7 +212,7 @@ def test_non_finite_cost_names_iteration_design_and_samples(key):
         ({"samples": 0}, "positive integer"),
         ({"variance_weight": -0.1}, ">= 0"),
         ({"max_iterations": 0}, "max_iterations"),
-        ({"resample": True}, "stochastic method"),
+        ({"resample": True}, "resample is an option of Adam, not of 'L-BFGS-B'"),
     ],
 )
 def test_bad_arguments(key, arguments, message):

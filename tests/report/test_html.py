@@ -151,7 +151,29 @@ def test_without_loading_the_case(run_dir, tmp_path):
     summary = json.loads((copy / "summary.json").read_text())
     del summary["design_names"]
     (copy / "summary.json").write_text(json.dumps(summary))
-    assert "<code>θ[0]</code>" in render_report(copy, load_case=False)  # design.json's tree
+    design = json.loads((copy / "design.json").read_text())
+    design["entries"] = {"gain": design["flat"][0]}
+    (copy / "design.json").write_text(json.dumps(design))
+    assert "<code>gain</code>" in render_report(copy, load_case=False)  # design.json's names
+    # a design.json of an older version, without entries: the paths of its tree
+    del design["entries"]
+    design["design"] = {"k": design["flat"][0]}
+    (copy / "design.json").write_text(json.dumps(design))
+    assert "<code>k</code>" in render_report(copy, load_case=False)
+
+
+def test_the_agv_design_is_shown_by_its_entries_names(tmp_path):
+    from assay.cases import load_problem
+    from assay.runs import save_design
+
+    problem = load_problem("agv")
+    save_design(tmp_path / "design.json", problem, problem.design, "agv", {})
+    for load_case in (True, False):
+        text = render_report(tmp_path, load_case=load_case)
+        designs = text[text.index('<section id="designs">') : text.index('<section id="figures">')]
+        for name in ("k_p", "v_scale", "b1x", "b1y", "b2x", "b2y"):
+            assert f"<code>{name}</code>" in designs, (name, load_case)
+        assert "θ[" not in text and "theta[" not in text
 
 
 def test_refuses_a_folder_that_is_not_a_run(tmp_path):
@@ -270,7 +292,7 @@ def test_worst_pairs_of_a_sensitivity_certificate(run_dir, tmp_path):
 RUN_FIGURE_CASE = """
 from matplotlib.figure import Figure
 
-from assay.cases import toy
+from assay.cases import Case, toy
 
 
 def make():
@@ -281,6 +303,9 @@ def run_figure(problem, design, exogenous):
     figure = Figure(figsize=(3, 2))
     figure.add_subplot().plot(exogenous["noise"])
     return figure
+
+
+CASE = Case(make, run_figure=run_figure)
 """
 
 

@@ -106,9 +106,10 @@ def _symmetric_entries(n: int, entry: Callable[[int, int], Array]) -> list[list[
 def _solve(S: Array, B: Array) -> Array:
     """S^-1 B; closed forms (adjugate over determinant) for sizes 1 to 3.
 
-    Under `vmap` on XLA:CPU, `jnp.linalg.solve` on 3x3 matrices took about 20x longer than the
-    closed form, forward and backward; S is symmetric positive definite here, so the determinant
-    is positive and the closed form is well conditioned for the small sizes it is used for.
+    Under `vmap` on XLA:CPU, `jnp.linalg.solve` on 3x3 matrices is much slower than the closed
+    form, forward and backward (docs/performance.md); S is symmetric positive definite here, so
+    the determinant is positive and the closed form is well conditioned for the small sizes it
+    is used for.
     """
     k = S.shape[0]
     if k == 1:
@@ -294,7 +295,7 @@ def update_independent(
     joint update exactly (in exact arithmetic), with no matrix inverse; for a scalar measurement
     with its optimal gain the covariance step equals Joseph's form, and it stays symmetric
     positive definite because s > h_i P h_i. Written out entry by entry, its reverse pass under
-    `vmap` on XLA:CPU took 16 ms against 29 ms for the joint 3x3 update (60 steps, 512 runs).
+    `vmap` on XLA:CPU is faster than the joint 3x3 update's (docs/performance.md).
     Every state size takes this entry-by-entry form; it costs O(k n^2) traced operations.
 
     Args:

@@ -4,9 +4,8 @@ Every block accepts a state either as an array or as a tuple of its scalar entri
 a tuple of row tuples) and returns the same kind. The tuple form is what fast batched simulators
 carry through `jax.lax.scan`: under `vmap` each entry becomes one contiguous vector over the
 batch, and XLA:CPU fuses a step into elementwise loops, where (batch, 3) arrays became small
-strided reductions. With `trig.sincos`, the AGV simulation ran 1.7x faster forward (20 ->
-11.7 us per run) and 2.6x faster in value and gradient (55.9 -> 21.7 ms at N = 512, one device)
-in the tuple form.
+strided reductions. With `trig.sincos`, the tuple form made the AGV simulation faster forward
+and in value and gradient (docs/performance.md has the figures).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ ends with it and the others read its result. `compute_once` divides by a one tha
 
 In the AGV simulation the heading's sine and cosine were evaluated in 16 kernels per step and
 the nearest-obstacle search in 4; with both computed once, a step had 1,251 instead of 2,826
-operations and a run (draws and simulation, one device) took 8.0 instead of 11.1 us.
+operations and a run took less time (docs/performance.md has the figures).
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ Since the clip is monotone, clipping the minimum equals the minimum of the clipp
 
 For up to `_UNROLLED_MAX` obstacles the index is found by a running strict comparison over the
 obstacles (argmin semantics: the first index of the minimum), which XLA fuses into one loop; under
-`vmap` it was 8x faster than `jnp.argmin` with a one-hot or `take` selection. More obstacles use
-`jnp.argmin` and `take`.
+`vmap` it is faster than `jnp.argmin` with a one-hot or `take` selection (docs/performance.md).
+More obstacles use `jnp.argmin` and `take`.
 
 With `smoothing = τ > 0` both the minimum and the clip are replaced by smooth versions: the two
 smallest clearances are blended with the polynomial smooth minimum of width τ (equal to the
@@ -87,7 +87,7 @@ SELECTED_OBSTACLES = "assay.navigation.selected_obstacles"
 """The checkpoint name of the selected obstacle centres. The selection has no gradient; a scan
 body under `jax.checkpoint(..., policy=jax.checkpoint_policies.save_only_these_names(
 SELECTED_OBSTACLES))` saves the centres instead of repeating the selection in the reverse pass
-(the AGV's value and gradient compiled 0.3 s faster and ran 5% faster)."""
+(the AGV's value and gradient compile and run faster so; docs/performance.md)."""
 
 
 def _tagged(value: Any, dtype: Any) -> Array:
@@ -190,12 +190,12 @@ def _smooth_clearance(
     smooth minimum and the clip at d_min is the same blend's smooth maximum, -smin(-d, -d_min).
     Blending the two smallest is continuous because the two smallest values are, and equals a
     blend of all obstacles wherever at most two clearances lie within τ of each other. Only
-    multiplications and comparisons: a fold of the blend over every obstacle cost 2.6x the exact
-    function, a log-sum-exp softmin 8x.
+    multiplications and comparisons, cheaper than a fold of the blend over every obstacle or a
+    log-sum-exp softmin (docs/performance.md).
     """
     # Pick the two centres from values without gradient and recompute the clearances from them,
     # so that the backward pass runs through two obstacles, not through the selection chain
-    # (selecting the offsets themselves made value and gradient 2.8x slower). Scalar components
+    # (selecting the offsets themselves made value and gradient slower). Scalar components
     # rather than (m, 2) arrays: under vmap XLA fuses the pass into one loop.
     fixed_x, fixed_y = jax.lax.stop_gradient(x), jax.lax.stop_gradient(y)
 

@@ -1,7 +1,7 @@
 """Sine and cosine together, vectorizable in float64 on XLA:CPU.
 
-XLA:CPU evaluates float64 `sin` and `cos` by calling the C library once per element; in the AGV
-simulation these calls took a quarter of the time. `sincos` computes both from one range
+XLA:CPU evaluates float64 `sin` and `cos` by calling the C library once per element, a large
+share of the AGV simulation's time (docs/performance.md). `sincos` computes both from one range
 reduction and two polynomials written in `jax.numpy`, which XLA fuses and vectorizes with the
 surrounding arithmetic; the pair is computed once (`assay.blocks.fusion`) and read by the
 kernels that use it. Other dtypes use `jnp.sin` and `jnp.cos`, which XLA already vectorizes.

@@ -34,10 +34,12 @@ from jaxtyping import Array, Float
 from assay._types import Design, Exogenous
 from assay.blocks import control, dynamics, ekf, entries, navigation, sensing
 from assay.blocks.entries import Matrix, Vector
+from assay.cases import Case
 from assay.distributions import SinglePrecisionNormal
 from assay.problem import DesignProblem
 
 __all__ = [
+    "CASE",
     "DESIGN_NAMES",
     "DT",
     "GOAL",
@@ -54,12 +56,14 @@ __all__ = [
     "AGVTrace",
     "Variant",
     "cost",
+    "figures",
     "initial_carry",
     "max_estimation_error",
     "measurement",
     "measurement_jacobian",
     "plot_trajectories",
     "problem",
+    "run_figure",
     "simulate",
     "step",
     "trajectories",
@@ -602,10 +606,6 @@ def plot_trajectories(
     return ax
 
 
-CERTIFY_METRIC = "max_estimation_error"
-"""What `assay run agv` certifies: the paper certifies the worst estimation error, not the cost."""
-
-
 def figures(
     problem: DesignProblem,
     designs: dict[str, Any],
@@ -678,3 +678,15 @@ def run_figure(
     )
     ax.set_title("one run (solid: true path, dashed: estimated)")
     return figure
+
+
+CASE = Case(
+    problem,
+    description="beacon placement and gains for AGV navigation (paper case 1)",
+    # the paper certifies the worst estimation error, not the cost
+    certify_metric="max_estimation_error",
+    figures=figures,
+    run_figure=run_figure,
+    design_names=DESIGN_NAMES,
+)
+"""The AGV case, as `assay run agv` and the other commands find it (`assay.cases.load_case`)."""

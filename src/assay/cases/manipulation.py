@@ -45,16 +45,16 @@ from jaxtyping import Array, Float
 
 from assay._types import Design, Exogenous, Key
 from assay.blocks import contact, networks, paths, rigid
+from assay.cases import Case, SensitivityStudy
 from assay.problem import DesignProblem, independent_draws
 
 __all__ = [
     "BOX_SIDE",
-    "CERTIFY_METRIC",
+    "CASE",
     "DT",
     "NETWORK_SIZES",
     "PUSH_STEPS",
     "ROBOT_OFFSETS",
-    "SENSITIVITY",
     "SETTLE_STEPS",
     "UNIFORM_RANGES",
     "VARIANTS",
@@ -116,18 +116,7 @@ UNIFORM_RANGES: dict[str, tuple[Any, Any]] = {
 DISPLACEMENT_STD = 0.1
 """Standard deviation of each component of a robot's initial displacement."""
 
-CERTIFY_METRIC = "cost"
 FRICTION_NAMES = ["friction_robot_ground", "friction_box_ground", "friction_box_robot"]
-SENSITIVITY: dict[str, Any] = {
-    "vary": FRICTION_NAMES,
-    "nominal": {
-        "box_mass": 1.0,
-        "desired_pose": [0.3, 0.3, 0.3],
-        "robot1_displacement": [0.0, 0.0, 0.0],
-        "robot2_displacement": [0.0, 0.0, 0.0],
-    },
-}
-"""The paper's sensitivity study: vary the three friction coefficients, freeze the rest."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -607,3 +596,23 @@ def figures(problem: DesignProblem, designs: dict[str, Design], key: Key) -> dic
     grid.suptitle(f"{label} design, random pushes")
     grid.tight_layout()
     return {"pushes.png": side, "pushes-grid.png": grid}
+
+
+CASE = Case(
+    problem,
+    description="two-robot box pushing with a learned planner (paper case 2)",
+    certify_metric="cost",
+    # the paper's study: vary the three friction coefficients, hold the rest
+    sensitivity=SensitivityStudy(
+        vary=FRICTION_NAMES,
+        nominal={
+            "box_mass": 1.0,
+            "desired_pose": [0.3, 0.3, 0.3],
+            "robot1_displacement": [0.0, 0.0, 0.0],
+            "robot2_displacement": [0.0, 0.0, 0.0],
+        },
+    ),
+    figures=figures,
+)
+"""The box-pushing case, as `assay run manipulation` and the other commands find it
+(`assay.cases.load_case`)."""

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpyro.distributions as dist
 
+from assay.cases import Case
 from assay.problem import DesignProblem
 
 STEPS = 20
@@ -51,3 +52,10 @@ def problem() -> DesignProblem:
         metrics={"peak": lambda trace: jnp.max(jnp.abs(trace["states"]))},
         name="toy",
     )
+
+
+CASE = Case(
+    problem,
+    description="one feedback gain for a noisy first-order system (seconds to run)",
+)
+"""The toy case: the cost is certified, and there is no sensitivity study or figure of its own."""

@@ -2,6 +2,7 @@
 
 from assay.certify.certificate import RULES, Certificate, certify, sensitivity
 from assay.certify.coverage import PARENTS, CoverageResult, coverage_study
+from assay.certify.fit_methods import MLE, Bayes
 from assay.certify.gev import (
     GEVFit,
     fit_gev,
@@ -15,8 +16,10 @@ from assay.certify.sampling import BlockMaxima, block_maxima, slope_maxima
 from assay.certify.soundness import Soundness, ks_soundness
 
 __all__ = [
+    "MLE",
     "PARENTS",
     "RULES",
+    "Bayes",
     "BlockMaxima",
     "Certificate",
     "CoverageResult",

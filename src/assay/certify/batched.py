@@ -13,8 +13,8 @@ standardized data (three parameters, exact Hessians by JAX), a fixed number of s
 accepted only when the negative log-likelihood decreases, and xi kept in the same search range as
 `fit_gev` ([-1, 2]). Its optimum matches `fit_gev`'s to within the optimizers' tolerances (tested).
 
-Rows are padded with zero weights to a power-of-two length (as in `gev._padded`), so each bucket
-of sample sizes compiles once.
+Rows are padded with zero weights to a power-of-two length (as in `gev_likelihood._padded`), so
+each bucket of sample sizes compiles once.
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from assay.certify.gev import _XI_BOUNDS, _expm1_over, gev_logpdf
+from assay.certify.gev_distribution import _expm1_over, gev_logpdf
+from assay.certify.gev_likelihood import _XI_BOUNDS
 
 __all__ = ["BatchFit", "fit_gev_batch", "quantile_upper_limit"]
 

@@ -21,7 +21,6 @@ import json
 import math
 import os
 import platform
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -31,8 +30,10 @@ import jax
 import numpy as np
 from jaxtyping import Float
 
+from assay._io import atomic_write_json
 from assay._precision import Precision
 from assay._types import Design, Key
+from assay.certify.fit_methods import MLE, FitMethod, choose_fit_method
 from assay.certify.gev import GEVFit, fit_gev
 from assay.certify.rules import (
     RULES,
@@ -279,7 +280,7 @@ class Certificate:
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the certificate as JSON, atomically (a temporary file, then `os.replace`).
+        """Write the certificate as JSON, atomically and synced to disk (`assay._io`).
 
         Example:
             >>> path = certificate.save(tmp_path / "certificate.json")
@@ -287,16 +288,7 @@ class Certificate:
             True
         """
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(self.to_dict(), indent=1)
-        handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(handle, "w", encoding="utf-8") as file:
-                file.write(text)
-            os.replace(temporary, path)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+        atomic_write_json(path, self.to_dict(), indent=1)
         return path
 
     @classmethod
@@ -456,9 +448,15 @@ def _check_threshold(threshold: Any) -> float | None:
 
 
 def _check_common(
-    blocks: Any, holdout: Any, method: Any, content: Any, confidence: Any, executor: Any
-) -> tuple[float, float]:
-    if executor is not None and not callable(getattr(executor, "run_blocks", None)):
+    blocks: Any,
+    holdout: Any,
+    method: Any,
+    fit_options: Mapping[str, Any] | None,
+    content: Any,
+    confidence: Any,
+    executor: Any,
+) -> tuple[FitMethod, float, float]:
+    if executor is not None and not callable(getattr(executor, "map", None)):
         raise ValueError(
             f"executor={executor!r} is not supported yet as a value: pass None, "
             "assay.executors.LocalExecutor() or assay.executors.RayExecutor(address=...)"
@@ -467,9 +465,8 @@ def _check_common(
         raise ValueError(f"blocks must be an integer >= 10 to fit a GEV, got {blocks!r}")
     if isinstance(holdout, bool) or int(holdout) != holdout or not (holdout == 0 or holdout >= 5):
         raise ValueError(f"holdout must be 0 (no KS tests) or an integer >= 5, got {holdout!r}")
-    if method not in ("mle", "bayes"):
-        raise ValueError(f"method must be 'mle' or 'bayes', got {method!r}")
-    return _check_level("content", content), _check_level("confidence", confidence)
+    chosen = choose_fit_method(method, **dict(fit_options or {}))
+    return chosen, _check_level("content", content), _check_level("confidence", confidence)
 
 
 # --- statements ---------------------------------------------------------------------------------
@@ -596,7 +593,7 @@ def _fit_checks(
     from assay.certify.diagnostics import anderson_darling, block_size_stability, gev_diagnostics
     from assay.certify.pot import fit_pot
 
-    mle = fit if fit.method == "mle" else fit_gev(fit.data, "mle")
+    mle = fit if fit.method == MLE.name else fit_gev(fit.data, MLE())
     stream = jax.random.fold_in(key, _DIAGNOSTICS_STREAM)
     checks: dict[str, Any] = {}
     warnings: list[str] = []
@@ -667,11 +664,10 @@ def _certificate(
     key: jax.Array,
     blocks: int,
     holdout: int,
-    method: str,
+    method: FitMethod,
     content: float,
     confidence: float,
     fit_key: Key | None,
-    fit_options: Mapping[str, Any] | None,
     threshold: float | None,
     began: float,
 ) -> Certificate:
@@ -695,10 +691,10 @@ def _certificate(
         bound = stated.bound
     else:
         tick = time.perf_counter()
-        if method == "bayes" and fit_key is None:
+        if method.needs_key and fit_key is None:
             fit_key = jax.random.fold_in(key, _FIT_STREAM)
         try:
-            fit = fit_gev(fit_maxima, method, key=fit_key, **dict(fit_options or {}))  # type: ignore[arg-type]
+            fit = fit_gev(fit_maxima, method, key=fit_key)
         except ValueError as error:
             raise ValueError(
                 f"cannot fit a GEV to the {blocks} block maxima of {sample.metric!r} "
@@ -772,8 +768,8 @@ def _certificate(
             "fit_blocks": [0, blocks - 1],
             "holdout_blocks": [blocks, blocks + holdout - 1] if holdout else None,
         },
-        "method": method,
-        "fit_options": _plain(dict(fit_options or {})),
+        "method": method.name,
+        "fit_options": method.settings(),
         "devices": sample.devices,
         "chunk_blocks": sample.chunk_blocks,
         "resumed_blocks": sample.resumed_blocks,
@@ -828,7 +824,7 @@ def certify(
     blocks: int = 1000,
     block_size: int = 1000,
     holdout: int = 200,
-    method: Literal["mle", "bayes"] = "mle",
+    method: FitMethod | Literal["mle", "bayes"] = "mle",
     content: float = 0.97,
     confidence: float = 0.97,
     nonfinite: Literal["error", "inf"] = "error",
@@ -857,15 +853,17 @@ def certify(
         blocks: fitted blocks (at least 10).
         block_size: simulations per block.
         holdout: further blocks for the KS soundness tests (0 skips them).
-        method: the GEV fit, `"mle"` or `"bayes"` (NumPyro NUTS).
+        method: how the GEV is fitted: `MLE()` or `Bayes(chains=..., warmup=..., draws=...)`
+            (NumPyro NUTS), or its name, `"mle"` or `"bayes"` (that method with its defaults).
         content: the fraction of blocks whose maximum the bound covers.
         confidence: the confidence of the bound, and the KS tests' level.
         nonfinite: `"error"` refuses failed simulations with a `ValueError`; `"inf"` counts them
             as `+inf` and the certificate then states that no finite bound holds.
         store: where block maxima are saved and resumed from (see `block_maxima`).
         progress: `progress(done_simulations, total_simulations)` after each chunk.
-        fit_key: key of the Bayesian fit; default `fold_in(key, 2**32 - 1)`.
-        fit_options: further `fit_gev` arguments (`chains`, `warmup`, `draws`).
+        fit_key: key of a fit that needs one (Bayes); default `fold_in(key, 2**32 - 1)`.
+        fit_options: options of the method named by `method` (`{"chains": 2}` with `"bayes"`
+            is `Bayes(chains=2)`); none beside a method value, which holds its own.
         chunk_blocks: blocks per jitted call (`None` chooses; the numbers do not depend on it).
         executor: where the blocks run: `None` (this process), an
             `assay.executors.LocalExecutor` or a `RayExecutor`; the certificate is the same
@@ -899,7 +897,9 @@ def certify(
         True
     """
     began = time.perf_counter()
-    content, confidence = _check_common(blocks, holdout, method, content, confidence, executor)
+    chosen, content, confidence = _check_common(
+        blocks, holdout, method, fit_options, content, confidence, executor
+    )
     key = check_key(key)
     sample = block_maxima(
         problem,
@@ -921,11 +921,10 @@ def certify(
         key=key,
         blocks=int(blocks),
         holdout=int(holdout),
-        method=method,
+        method=chosen,
         content=content,
         confidence=confidence,
         fit_key=fit_key,
-        fit_options=fit_options,
         threshold=_check_threshold(threshold),
         began=began,
     )
@@ -942,7 +941,7 @@ def sensitivity(
     blocks: int = 1000,
     block_size: int = 1000,
     holdout: int = 200,
-    method: Literal["mle", "bayes"] = "mle",
+    method: FitMethod | Literal["mle", "bayes"] = "mle",
     content: float = 0.97,
     confidence: float = 0.97,
     nonfinite: Literal["error", "inf"] = "error",
@@ -984,7 +983,9 @@ def sensitivity(
         'sensitivity'
     """
     began = time.perf_counter()
-    content, confidence = _check_common(blocks, holdout, method, content, confidence, executor)
+    chosen, content, confidence = _check_common(
+        blocks, holdout, method, fit_options, content, confidence, executor
+    )
     key = check_key(key)
     sample = slope_maxima(
         problem,
@@ -1008,11 +1009,10 @@ def sensitivity(
         key=key,
         blocks=int(blocks),
         holdout=int(holdout),
-        method=method,
+        method=chosen,
         content=content,
         confidence=confidence,
         fit_key=fit_key,
-        fit_options=fit_options,
         threshold=_check_threshold(threshold),
         began=began,
     )

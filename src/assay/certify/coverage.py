@@ -16,7 +16,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import jax
@@ -25,7 +25,10 @@ import scipy.special
 import scipy.stats
 
 from assay._types import Key
+from assay.certify.fit_methods import FitMethod, choose_fit_method
 from assay.certify.gev import Rule, fit_gev
+from assay.certify.planning import TOP_VALUES
+from assay.certify.pot import fit_pot, top_order_statistics
 from assay.certify.rules import clopper_pearson, guarded_bounds
 
 __all__ = [
@@ -184,9 +187,10 @@ class CoverageResult:
         repetitions: independent certificates.
         content: the bound's content.
         confidence: the bound's nominal confidence.
-        method: GEV fitting method.
+        method: the GEV fitting method's name, ``"mle"`` or ``"bayes"``.
         true_quantile: the true ``content`` quantile of the block maximum.
         rules: rule name -> `RuleCoverage`.
+        fit_options: the fitting method's options by name (`Bayes.settings()`; none for MLE).
     """
 
     parent: str
@@ -198,6 +202,7 @@ class CoverageResult:
     method: str
     true_quantile: float
     rules: dict[str, RuleCoverage]
+    fit_options: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -212,18 +217,15 @@ _TASKS_PER_DEVICE = 4
 
 def _fit_bounds(
     context: dict[str, Any],
-    item: tuple[np.ndarray, np.ndarray, tuple[str, tuple[str, ...], float, float, str]],
+    item: tuple[np.ndarray, np.ndarray, tuple[FitMethod, tuple[str, ...], float, float, str]],
 ) -> dict[str, list[float | None]]:
     """Fit and bound each repetition's maxima (an executor task; `context` is unused)."""
     maxima, key_data, (method, rules, content, confidence, key_impl) = item
     bounds: dict[str, list[float | None]] = {rule: [] for rule in rules}
     for rep in range(maxima.shape[0]):
         rep_key = jax.random.wrap_key_data(key_data[rep], impl=key_impl)
-        fit = fit_gev(
-            maxima[rep],
-            method,  # type: ignore[arg-type]
-            key=jax.random.fold_in(rep_key, 1) if method == "bayes" else None,
-        )
+        fit_key = jax.random.fold_in(rep_key, 1) if method.needs_key else None
+        fit = fit_gev(maxima[rep], method, key=fit_key)
         for rule in rules:
             bounds[rule].append(fit.bound(content, confidence, rule))  # type: ignore[arg-type]
         logger.debug("coverage repetition %d of a task done", rep)
@@ -239,7 +241,7 @@ def coverage_study(
     repetitions: int = 100,
     content: float = 0.97,
     confidence: float = 0.97,
-    method: str = "mle",
+    method: str | FitMethod = "mle",
     rules: Sequence[Rule] = ("coherent", "paper", "order"),
     executor: Any = None,
 ) -> CoverageResult:
@@ -256,7 +258,8 @@ def coverage_study(
         repetitions: number of certificates.
         content: bound content, in (0, 1].
         confidence: nominal confidence, in (0, 1).
-        method: ``"mle"`` or ``"bayes"`` (Bayes is slow: one NUTS run per repetition).
+        method: the fitting method, `MLE()` or `Bayes(...)`, or its name, ``"mle"`` or
+            ``"bayes"`` (Bayes is slow: one NUTS run per repetition).
         rules: bound rules to evaluate.
         executor: `None` fits every repetition here; an `assay.executors` executor (e.g.
             `RayExecutor`) fits groups of repetitions as tasks. The maxima are drawn here, so
@@ -266,7 +269,8 @@ def coverage_study(
         A `CoverageResult`.
 
     Raises:
-        ValueError: unknown parent, bad sizes, or bad content/confidence/rule.
+        ValueError: unknown parent, bad sizes, bad content/confidence/rule, or an unknown
+            method.
 
     Example:
         >>> r = coverage_study("gev0", key=jax.random.key(0), repetitions=5, rules=("paper",))
@@ -291,8 +295,7 @@ def coverage_study(
     unknown = set(rules) - {"coherent", "paper", "order"}
     if unknown:
         raise ValueError(f"unknown rules {sorted(unknown)}; expected coherent, paper or order")
-    if method not in ("mle", "bayes"):
-        raise ValueError(f"method must be 'mle' or 'bayes', got {method!r}")
+    chosen = choose_fit_method(method)
 
     keys = _repetition_keys(key, repetitions)
     maxima = exact_maxima(parent, key=key, repetitions=repetitions, blocks=blocks, n=block_size)
@@ -300,7 +303,7 @@ def coverage_study(
 
     key_data = np.asarray(jax.random.key_data(keys))
     key_impl = str(jax.random.key_impl(keys))
-    settings = (method, tuple(rules), content, confidence, key_impl)
+    settings = (chosen, tuple(rules), content, confidence, key_impl)
     bounds: dict[str, list[float | None]] = {r: [] for r in rules}
     if executor is None:
         parts = [_fit_bounds({}, (maxima, key_data, settings))]
@@ -340,9 +343,10 @@ def coverage_study(
         repetitions=repetitions,
         content=content,
         confidence=confidence,
-        method=method,
+        method=chosen.name,
         true_quantile=q_true,
         rules=out,
+        fit_options=chosen.settings(),
     )
 
 
@@ -356,8 +360,31 @@ BATTERIES: dict[str, tuple[tuple[str, ...], tuple[int, ...], tuple[int, ...], in
         100,
     ),
     "full": (tuple(PARENTS), (10, 100, 1000), (100, 200, 1000), 200),
+    "pot": (
+        (
+            "uniform",
+            "power-linear",
+            "normal",
+            "exponential",
+            "lognormal",
+            "pareto",
+            "student-t3",
+            "gev0.5",
+        ),
+        (100,),
+        (200,),
+        200,
+    ),
 }
 """Battery name -> (parents, block sizes, block counts, repetitions per cell)."""
+
+POT_BATTERIES = frozenset({"pot"})
+"""Batteries whose cells also bound each certificate with the threshold model (`fit_pot`) on
+the same simulated blocks: each block's `POT_TOP` largest runs are drawn exactly, and the block
+method fits their first column (the maxima)."""
+
+POT_TOP = TOP_VALUES
+"""Runs kept per block for the threshold model, as a certificate's sampler keeps them."""
 
 
 @dataclass(frozen=True)
@@ -376,6 +403,8 @@ class BatteryCell:
         order: coverage of the order-statistic bound (absent with too few blocks).
         rules_used: how often each rule's number was the stated one (`"none"`: no bound).
         seconds: time the cell took.
+        pot: coverage of the threshold model's bound on the same blocks (`POT_BATTERIES`
+            only; None elsewhere).
     """
 
     parent: str
@@ -389,12 +418,14 @@ class BatteryCell:
     order: RuleCoverage
     rules_used: dict[str, int]
     seconds: float
+    pot: RuleCoverage | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         d = dict(self.__dict__)
         for name in ("stated", "calibrated", "order"):
             d[name] = getattr(self, name).to_dict()
+        d["pot"] = None if self.pot is None else self.pot.to_dict()
         return d
 
     @classmethod
@@ -403,6 +434,7 @@ class BatteryCell:
         values = dict(d)
         for name in ("stated", "calibrated", "order"):
             values[name] = RuleCoverage(**d[name])
+        values["pot"] = None if d.get("pot") is None else RuleCoverage(**d["pot"])
         return cls(**values)
 
 
@@ -450,8 +482,15 @@ def battery_cell(
     repetitions: int,
     content: float = 0.97,
     confidence: float = 0.97,
+    pot: bool = False,
 ) -> BatteryCell:
     """The stated bound's coverage on one parent, block size and block count.
+
+    With `pot`, each certificate's blocks are simulated as their `POT_TOP` largest runs (drawn
+    exactly, `top_order_statistics`; repetition r from fold_in(key, r)), the stated bound is
+    fitted to their maxima and the threshold model (`fit_pot`) to every kept run, so the two
+    bound the same quantity from the same simulations. Without it only the maxima are drawn
+    (`exact_maxima`).
 
     Example:
         >>> cell = battery_cell(
@@ -464,7 +503,20 @@ def battery_cell(
         raise ValueError(f"unknown parent {parent!r}; the known parents are {sorted(PARENTS)}")
     began = time.perf_counter()
     law = PARENTS[parent]
-    maxima = exact_maxima(law, key=key, repetitions=repetitions, blocks=blocks, n=block_size)
+    if pot:
+        tops = [
+            top_order_statistics(
+                rep_key,
+                blocks=blocks,
+                block_size=block_size,
+                k=min(POT_TOP, block_size),
+                tail_quantile=law.tail_quantile,
+            )
+            for rep_key in _repetition_keys(key, repetitions)
+        ]
+        maxima = np.stack([top[:, 0] for top in tops])
+    else:
+        maxima = exact_maxima(law, key=key, repetitions=repetitions, blocks=blocks, n=block_size)
     truth = law.block_max_quantile(content, block_size)
     constant = np.ptp(maxima, axis=1) == 0.0
     stated: list[float | None] = [None] * repetitions
@@ -478,6 +530,7 @@ def battery_cell(
         calibrated[row] = result.calibrated
         order[row] = result.order
         used[result.rule or "none"] += 1
+    pot_bounds = [_pot_bound(top, block_size, content, confidence) for top in tops] if pot else []
     for row in np.flatnonzero(constant).tolist():
         # Every maximum at one value (an atom): no GEV; the order statistic is that value.
         value = float(maxima[row, 0])
@@ -495,7 +548,20 @@ def battery_cell(
         order=_rule_coverage("order", order, truth),
         rules_used=used,
         seconds=time.perf_counter() - began,
+        pot=_rule_coverage("pot", pot_bounds, truth) if pot else None,
     )
+
+
+def _pot_bound(top: np.ndarray, block_size: int, content: float, confidence: float) -> float | None:
+    """The threshold model's bound as a certificate reports it: its value for a regular fit,
+    else none."""
+    try:
+        result = fit_pot(top, block_size=block_size, confidence=confidence).bound(
+            content, confidence
+        )
+    except ValueError:
+        return None
+    return result.value if result.regular else None
 
 
 def cell_name(parent: str, block_size: int, blocks: int) -> str:
@@ -536,6 +602,7 @@ def run_battery(
                         repetitions=repetitions,
                         content=content,
                         confidence=confidence,
+                        pot=name in POT_BATTERIES,
                     )
                     cells[label] = cell
                     if on_cell is not None:

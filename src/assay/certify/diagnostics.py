@@ -31,18 +31,9 @@ from jaxtyping import Array, ArrayLike, Float
 
 from assay._types import Key
 from assay.certify.batched import fit_gev_batch
-from assay.certify.gev import (
-    GEVFit,
-    _expm1_over,
-    _log1p_over,
-    _nll_hess,
-    _padded,
-    fit_gev,
-    gev_cdf,
-    gev_logpdf,
-    gev_quantile,
-    gev_sample,
-)
+from assay.certify.gev import GEVFit, fit_gev, gev_cdf, gev_logpdf, gev_quantile, gev_sample
+from assay.certify.gev_distribution import _expm1_over, _log1p_over
+from assay.certify.gev_likelihood import _nll_hess, _padded
 
 __all__ = [
     "ADTest",
@@ -968,8 +959,8 @@ def _sandwich_pieces(
 ) -> tuple[np.ndarray, ...]:
     """Per-pair scores and observed information of both fits.
 
-    The data are padded as the fits pad them (`gev._padded`), so the compiled score and the
-    fits' own compiled Hessian are reused across sample sizes of one bucket.
+    The data are padded as the fits pad them (`gev_likelihood._padded`), so the compiled score
+    and the fits' own compiled Hessian are reused across sample sizes of one bucket.
     """
     m = merged.size
     with jax.enable_x64(True):

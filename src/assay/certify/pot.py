@@ -50,15 +50,8 @@ import scipy.stats
 from jaxtyping import Array, ArrayLike, Float
 
 from assay._types import Key
-from assay.certify.gev import (
-    _PENALTY,
-    _compiled,
-    _expm1_over,
-    _log1p_over,
-    _padded,
-    _scipy_fun,
-    _sum_ll,
-)
+from assay.certify.gev_distribution import _compiled, _expm1_over, _log1p_over
+from assay.certify.gev_likelihood import _PENALTY, _padded, _scipy_fun, _sum_ll
 
 __all__ = [
     "POTBound",
@@ -187,9 +180,9 @@ def _log_tail_probability(content: float, block_size: int) -> float:
 
 
 _BUCKET = 64
-"""Excesses are padded (`gev._padded`) to buckets of at least this many values; a stability
-table pads every candidate to its largest one's bucket, so one compiled likelihood serves the
-whole table."""
+"""Excesses are padded (`gev_likelihood._padded`) to buckets of at least this many values; a
+stability table pads every candidate to its largest one's bucket, so one compiled likelihood
+serves the whole table."""
 
 
 def _gpd_nll(theta: Array, zw: Array) -> Array:
@@ -314,7 +307,7 @@ def _fit_gpd(excess: np.ndarray, warm: np.ndarray | None = None, size: int = 0) 
 
     ``warm``: a (sigma, xi) guess in data units tried first; with it the first start that
     converges is kept (the stability table's neighbouring thresholds), else the best of all.
-    ``size``: pad to at least this many values (see `gev._padded`).
+    ``size``: pad to at least this many values (see `gev_likelihood._padded`).
     """
     scale = float(np.mean(excess))
     z = excess / scale

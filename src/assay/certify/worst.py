@@ -23,17 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Float, Int
 
+from assay._keys import key_words
 from assay._types import Design, Key
-from assay.certify.sampling import (
-    BlockJob,
-    BlockMaxima,
-    Layout,
-    _in_precision,
-    _key_data,
-    _plan,
-    _resolve_vary,
-    design_hash,
-)
+from assay.certify.maxima import BlockMaxima
+from assay.certify.planning import BlockJob, Layout, in_precision, plan, resolve_vary
+from assay.fingerprint import design_hash
 from assay.problem import DesignProblem, check_key
 
 __all__ = ["WorstRuns", "worst_runs"]
@@ -214,7 +208,7 @@ def _pair_metrics(
     flat = {
         name: jnp.reshape(jnp.asarray(v), (2 * count, *v.shape[2:])) for name, v in draws.items()
     }
-    design, flat = _in_precision((design, flat), job.precision)
+    design, flat = in_precision((design, flat), job.precision)
     metrics = problem.evaluate(design, flat, job.metric)
     return np.asarray(metrics, dtype=np.float64).reshape(count, 2)
 
@@ -282,10 +276,10 @@ def worst_runs(
             f"the maxima were sampled for another design (design hash {maxima.design_hash[:12]}"
             f"..., this design's {digest[:12]}...); pass the design they certify"
         )
-    if _key_data(key) != tuple(maxima.key_data):
+    if key_words(key) != tuple(maxima.key_data):
         raise ValueError(
             f"the maxima were sampled with another key (key data {list(maxima.key_data)}, "
-            f"given {list(_key_data(key))}); pass the key they were sampled with"
+            f"given {list(key_words(key))}); pass the key they were sampled with"
         )
     values = np.asarray(maxima.maxima, dtype=np.float64)
     if np.isnan(values).any():
@@ -294,7 +288,7 @@ def worst_runs(
             "block_maxima or slope_maxima"
         )
     if maxima.kind == "sensitivity":
-        names, frozen = _resolve_vary(problem, maxima.vary, nominal)
+        names, frozen = resolve_vary(problem, maxima.vary, nominal)
         if names != tuple(maxima.vary or ()):
             raise ValueError(f"the maxima vary {maxima.vary}, which resolved to {names}")
         job = BlockJob(
@@ -314,7 +308,7 @@ def worst_runs(
 
     order = np.argsort(-values, kind="stable")[: min(int(count), values.shape[0])]
     blocks = (maxima.start + order).astype(np.int64)
-    _, layout = _plan(
+    _, layout = plan(
         problem,
         design,
         job.block_size,

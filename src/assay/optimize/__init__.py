@@ -17,26 +17,43 @@ from assay._sharding import shard_batch
 from assay._types import Key
 from assay.fingerprint import problem_fingerprint
 from assay.objective import GRADIENTS, make_value_and_grad
+from assay.optimize.adam import Adam
+from assay.optimize.choice import CONSTRAINED_METHODS, METHODS, UNSET, Unset, choose_method
 from assay.optimize.evaluator import Evaluator, NonFiniteObjectiveError
-from assay.optimize.optax import METHODS as OPTAX_METHODS
-from assay.optimize.optax import run_adam
-from assay.optimize.result import IterationRecord, OptimizeResult
-from assay.optimize.scipy import METHODS as SCIPY_METHODS
-from assay.optimize.scipy import automatic_scale, run_scipy
+from assay.optimize.lbfgsb import LBFGSB
+from assay.optimize.method import Method, Minimization
+from assay.optimize.result import IterationRecord, OptimizeResult, Outcome, Status
+from assay.optimize.slsqp import SLSQP
+from assay.optimize.trust_constr import TrustConstr
 from assay.problem import DesignProblem, check_key
 
 __all__ = [
+    "CONSTRAINED_METHODS",
+    "LBFGSB",
     "METHODS",
+    "SLSQP",
+    "Adam",
     "IterationRecord",
+    "Method",
+    "Minimization",
     "NonFiniteObjectiveError",
     "OptimizeResult",
+    "Outcome",
+    "Status",
+    "TrustConstr",
     "optimize",
 ]
 
 logger = logging.getLogger(__name__)
 
-METHODS = SCIPY_METHODS + OPTAX_METHODS
-CONSTRAINED_METHODS = ("SLSQP", "trust-constr")
+_RECORDED_OPTIONS: dict[str, Any] = {
+    "resample": False,
+    "learning_rate": None,
+    "tolerance": None,
+    "scale": None,
+}
+"""The method options every run records in `settings` (and so in its checkpoint and
+`optimize.json`), with these values where the method does not take them."""
 
 
 def optimize(
@@ -45,14 +62,14 @@ def optimize(
     key: Key,
     samples: int = 512,
     variance_weight: float = 0.1,
-    method: str = "L-BFGS-B",
+    method: str | Method = "L-BFGS-B",
     gradient: str = "ad",
     max_iterations: int = 100,
-    tolerance: float | None = None,
-    learning_rate: float = 1e-2,
-    resample: bool = False,
+    tolerance: float | Unset | None = UNSET,
+    learning_rate: float | Unset = UNSET,
+    resample: bool | Unset = UNSET,
     chunk_size: int | None = None,
-    scale: str | None = "auto",
+    scale: str | Unset | None = UNSET,
     checkpoint: str | Path | None = None,
     callback: Callable[[IterationRecord], bool | None] | None = None,
 ) -> OptimizeResult:
@@ -61,25 +78,26 @@ def optimize(
     The sample set of exogenous parameters is drawn once from `key` and held fixed for the whole
     run (common random numbers: a sample-average approximation), so the objective the optimizer
     sees is deterministic and a quasi-Newton method can trust its line searches. With
-    `method="adam"` and `resample=True`, step k draws a fresh set from `fold_in(key, k)` instead.
+    `method=Adam(resample=True)`, step k draws a fresh set from `fold_in(key, k)` instead.
 
     Args:
         problem: the design problem.
         key: the random key the sample set is drawn from (`jax.random.key(seed)`).
         samples: the number N of exogenous draws in the sample set.
         variance_weight: λ >= 0, the weight of the unbiased variance.
-        method: "L-BFGS-B" (box bounds), "SLSQP" or "trust-constr" (box bounds and
-            `problem.constraints`), or "adam" (Optax, box bounds by projection).
+        method: the method with its options: `LBFGSB(...)` (box bounds), `SLSQP(...)` or
+            `TrustConstr(...)` (box bounds and `problem.constraints`), or `Adam(...)` (Optax,
+            box bounds by projection); or its name ("L-BFGS-B", "SLSQP", "trust-constr",
+            "adam") for that method with its default options.
         gradient: "ad" for exact gradients by automatic differentiation, "fd" for central finite
             differences of the same objective (the paper's ablation).
         max_iterations: the most iterations (Adam: steps) to take.
-        tolerance: the SciPy method's `tol` (None: its default).
-        learning_rate: Adam's step size.
-        resample: Adam only: a fresh sample set at every step.
+        tolerance, learning_rate, resample, scale: shorthands for a method given by name:
+            `method="adam", learning_rate=0.05` runs `Adam(learning_rate=0.05)`. Left out,
+            the method's defaults apply. An option the method does not take (`learning_rate`
+            with L-BFGS-B) is an error that names the method that takes it, and so is one
+            given beside a method value, which holds its own.
         chunk_size: simulate this many samples at a time to bound memory (None: all at once).
-        scale: SciPy methods only. "auto" optimizes in units of each parameter's typical size
-            (half its box where bounded, else |θ0_i|, rounded to a power of two, so the change
-            of variables is exact); None optimizes in the design's own units.
         checkpoint: a file where the run's evaluations are saved after every iteration; if it
             exists, the run replays it and continues, reaching the same result as an
             uninterrupted run. The resumed run's times count each replayed evaluation at the
@@ -87,8 +105,8 @@ def optimize(
         callback: called with an `IterationRecord` after every iteration; returning True stops.
 
     Returns:
-        An `OptimizeResult`. Ctrl-C returns the best design so far with status "interrupted"
-        (and the checkpoint saved).
+        An `OptimizeResult`. Ctrl-C returns the best design so far with
+        `Status.INTERRUPTED` (and the checkpoint saved).
 
     Raises:
         ValueError: for bad arguments, and `NonFiniteObjectiveError` (a ValueError) when the
@@ -103,42 +121,54 @@ def optimize(
         ...     cost=lambda x: (x - 1.0) ** 2,
         ... )
         >>> result = assay.optimize(problem, key=jax.random.key(0), samples=4)
-        >>> round(float(result.design[0]), 3)
-        1.0
+        >>> round(float(result.design[0]), 3), result.status
+        (1.0, <Status.CONVERGED: 'converged'>)
+        >>> result = assay.optimize(
+        ...     problem, key=jax.random.key(0), samples=4, method=assay.LBFGSB(tolerance=1e-12)
+        ... )
+        >>> result.method, result.settings["tolerance"]
+        ('L-BFGS-B', 1e-12)
     """
     started = time.perf_counter()
-    _check_arguments(problem, samples, variance_weight, method, gradient, max_iterations, resample)
+    _check_arguments(problem, samples, variance_weight, gradient, max_iterations)
+    method = choose_method(
+        method, tolerance=tolerance, learning_rate=learning_rate, resample=resample, scale=scale
+    )
+    if problem.constraints is not None and not method.constrained:
+        raise ValueError(
+            f"method {method.name!r} cannot honour problem.constraints; use one of "
+            f"{list(CONSTRAINED_METHODS)}, or remove the constraints"
+        )
     key = check_key(key)
-    if scale not in ("auto", None):
-        raise ValueError(f'scale must be "auto" or None, got {scale!r}')
     x0 = np.asarray(problem.flatten(problem.design), dtype=np.float64)
     lower, upper = problem.flat_bounds()
-    scales = automatic_scale(x0, lower, upper) if scale == "auto" else np.ones_like(x0)
     fixed = problem.sample_exogenous(key, samples)
     _check_cost_is_scalar(problem, fixed)
 
     fixed = shard_batch(fixed)
 
     def phis_for_step(step: int) -> Any:
-        if resample:
+        if method.resamples:
             return shard_batch(problem.sample_exogenous(jax.random.fold_in(key, step), samples))
         return fixed
 
+    options = {**_RECORDED_OPTIONS, **method.settings()}
     settings = {
-        "method": method,
+        "method": method.name,
         "gradient": gradient,
         "samples": int(samples),
         "variance_weight": float(variance_weight),
-        "resample": bool(resample),
-        "learning_rate": float(learning_rate) if method in OPTAX_METHODS else None,
+        "resample": options.pop("resample"),
+        "learning_rate": options.pop("learning_rate"),
         "key": np.asarray(jax.random.key_data(key)).ravel().tolist(),
         "initial_design": x0.tolist(),
         "max_iterations": int(max_iterations),
-        "tolerance": tolerance,
-        "scale": scale if method in SCIPY_METHODS else None,
+        "tolerance": options.pop("tolerance"),
+        "scale": options.pop("scale"),
         # What the objective computes in: the design's dtype (float32 unless JAX's 64-bit
         # mode was on when it was made).
         "precision": "double" if problem.flatten(problem.design).dtype == np.float64 else "single",
+        **options,  # the options of a method other than the built-in ones
     }
     function = make_value_and_grad(problem, variance_weight, gradient, chunk_size)
     evaluator = Evaluator(
@@ -178,55 +208,27 @@ def optimize(
         )
         return bool(callback(record)) if callback is not None else False
 
-    constraints = _constraint_functions(problem) if method in CONSTRAINED_METHODS else None
+    constraints = _constraint_functions(problem) if method.constrained else None
     interrupted = False
     try:
         evaluator(x0)
-        if method in SCIPY_METHODS:
-            outcome = run_scipy(
-                evaluator,
-                x0,
-                lower,
-                upper,
-                constraints,
-                method,
-                max_iterations,
-                tolerance,
-                on_iteration,
-                scales,
-            )
-        else:
-            outcome = run_adam(
-                evaluator, x0, lower, upper, max_iterations, learning_rate, on_iteration
-            )
+        outcome = method.run(
+            Minimization(evaluator, x0, lower, upper, constraints, max_iterations, on_iteration)
+        )
     except KeyboardInterrupt:
         interrupted = True
         evaluator.save()
-        best = evaluator.best()
-        outcome = {
-            "x": best.design,
-            "success": False,
-            "message": "interrupted; run again with the same checkpoint to resume"
+        outcome = Outcome(
+            evaluator.best().design,
+            Status.INTERRUPTED,
+            "interrupted; run again with the same checkpoint to resume"
             if checkpoint is not None
             else "interrupted",
-            "stopped": False,
-        }
-    x = outcome["x"]
-    final = evaluator.lookup(x) or _evaluate_final(evaluator, x, interrupted)
+        )
+    x = outcome.design
+    final = evaluator.lookup(x) or (evaluator.best() if interrupted else evaluator(x))
     evaluator.save()
     initial = evaluator.log[0]
-    if interrupted:
-        status = "interrupted"
-    elif outcome["stopped"]:
-        status = "stopped"
-    elif outcome["success"]:
-        status = "converged"
-    elif len(history) >= max_iterations:
-        status = "max_iterations"
-    elif "ABNORMAL" in outcome["message"] and final.objective < initial.objective:
-        status = "stalled"
-    else:
-        status = "failed"
     return OptimizeResult(
         design=problem.unflatten(
             jnp.asarray(x.astype(np.asarray(problem.flatten(problem.design)).dtype))
@@ -239,37 +241,27 @@ def optimize(
         initial_variance=initial.variance,
         iterations=len(history),
         evaluations=len(evaluator.log),
-        success=bool(outcome["success"]) and status == "converged",
-        status=status,
-        message=outcome["message"],
+        success=outcome.status is Status.CONVERGED,
+        status=outcome.status,
+        message=outcome.message,
         history=tuple(history),
         compile_time=evaluator.compile_time,
         run_time=time.perf_counter() - started + evaluator.replayed_seconds,
-        method=method,
+        method=method.name,
         gradient=gradient,
         settings=settings,
     )
-
-
-def _evaluate_final(evaluator: Evaluator, x: np.ndarray, interrupted: bool):
-    if interrupted:
-        return evaluator.best()
-    return evaluator(x)
 
 
 def _check_arguments(
     problem: DesignProblem,
     samples: int,
     variance_weight: float,
-    method: str,
     gradient: str,
     max_iterations: int,
-    resample: bool,
 ) -> None:
     if not isinstance(problem, DesignProblem):
         raise ValueError(f"problem must be an assay.DesignProblem, got {type(problem).__name__}")
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     if gradient not in GRADIENTS:
         raise ValueError(f"gradient must be one of {list(GRADIENTS)}, got {gradient!r}")
     if not isinstance(samples, int | np.integer) or samples < 1:
@@ -283,16 +275,6 @@ def _check_arguments(
         )
     if not isinstance(max_iterations, int | np.integer) or max_iterations < 1:
         raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
-    if problem.constraints is not None and method not in CONSTRAINED_METHODS:
-        raise ValueError(
-            f"method {method!r} cannot honour problem.constraints; use one of "
-            f"{list(CONSTRAINED_METHODS)}, or remove the constraints"
-        )
-    if resample and method not in OPTAX_METHODS:
-        raise ValueError(
-            f"resample=True needs a stochastic method ({list(OPTAX_METHODS)}); {method!r} "
-            "needs a fixed sample set"
-        )
 
 
 def _check_cost_is_scalar(problem: DesignProblem, phis: Any) -> None:

@@ -222,17 +222,21 @@ class _Run:
             return None
 
     def parameter_names(self, size: int) -> list[str]:
-        """One label per flat design entry: the names summary.json saved
-        (`DesignProblem.entry_names`), else the loaded case's, else design.json's tree."""
+        """One label per flat design entry, by its name (`DesignProblem.entry_names`): the
+        names summary.json saved, else design.json's `entries`, else the loaded case's; for
+        files of older versions, the paths in design.json's tree, else the flat positions."""
         saved = (self.summary or {}).get("design_names")
         if isinstance(saved, list) and len(saved) == size:
             return [str(name) for name in saved]
+        entries = (self.design or {}).get("entries")
+        if isinstance(entries, dict) and len(entries) == size:
+            return [str(name) for name in entries]
         if self.problem is not None and self.problem.size == size:
             return list(self.problem.entry_names)
-        names = list(_json_names((self.design or {}).get("design"), "θ"))
+        names = list(_json_names((self.design or {}).get("design"), ""))
         if len(names) == size:
             return names
-        return [f"θ[{i}]" for i in range(size)]
+        return [f"theta[{i}]" for i in range(size)]
 
     def bounds(self, size: int) -> tuple[np.ndarray, np.ndarray] | None:
         if self.problem is None or self.problem.size != size:
@@ -248,16 +252,31 @@ def _read_text(path: Path) -> str | None:
         return None
 
 
-def _json_names(value: Any, prefix: str) -> Iterable[str]:
-    """Labels of the numbers in a JSON design tree, in `ravel_pytree` order (dict keys sorted)."""
+def _json_names(value: Any, path: str) -> Iterable[str]:
+    """Names of the numbers in a JSON design tree, in `ravel_pytree` order (dict keys sorted),
+    as `DesignProblem.entry_names` names them: `gains[1]`, `planner.w[0,2]`, `theta[3]` (a
+    rectangular list of numbers is read as one array).
+
+    Example:
+        >>> list(_json_names({"gains": [1.0, 2.0], "kd": 0.5, "w": [[1.0], [2.0]]}, ""))
+        ['gains[0]', 'gains[1]', 'kd', 'w[0,0]', 'w[1,0]']
+    """
     if isinstance(value, Mapping):
         for key in sorted(value):
-            yield from _json_names(value[key], f"{prefix}[{key!r}]")
-    elif isinstance(value, list):
+            yield from _json_names(value[key], f"{path}.{key}" if path else str(key))
+        return
+    base = path or "theta"
+    if not isinstance(value, list):
+        yield base
+        return
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):  # not rectangular, or holds dicts: a list of subtrees
         for index, item in enumerate(value):
-            yield from _json_names(item, f"{prefix}[{index}]")
-    else:
-        yield prefix
+            yield from _json_names(item, f"{base}[{index}]")
+        return
+    for position in np.ndindex(*array.shape):
+        yield f"{base}[{','.join(str(i) for i in position)}]"
 
 
 # --- formatting ---------------------------------------------------------------------------------

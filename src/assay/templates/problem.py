@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpyro.distributions as dist
 
 import assay
+from assay.cases import Case
 
 PROBLEM_NAME = "two_link_arm"
 
@@ -82,12 +83,6 @@ def final_error(trace: dict[str, jax.Array]) -> jax.Array:
     return trace["distance"][-1]
 
 
-# The metric `assay run`, `assay certify` and `assay sensitivity` bound when no --metric is
-# given: here the worst final miss distance, in metres, rather than the cost. Name any metric
-# of `make()`'s problem ("cost" or a key of its `metrics`); without this line the cost is certified.
-CERTIFY_METRIC = "final_error"
-
-
 # --- the factory that `assay ... THIS_FILE.py:make` calls -----------------------------------------
 def make() -> assay.DesignProblem:
     """The reaching problem, starting from soft gains."""
@@ -105,6 +100,22 @@ def make() -> assay.DesignProblem:
         metrics={"final_error": final_error},
         name=PROBLEM_NAME,
     )
+
+
+# --- the case: what the commands need to know besides the factory --------------------------------
+CASE = Case(
+    make,
+    # The metric `assay run`, `assay certify` and `assay sensitivity` bound when no --metric is
+    # given: here the worst final miss distance, in metres, rather than the cost. Name any metric
+    # of `make()`'s problem ("cost" or a key of its `metrics`); left out, the cost is certified.
+    certify_metric="final_error",
+    # Names of the design's scalar entries, in flat order, for reports and printed designs
+    # (left out, they are named by their place in the design: gains[0], gains[1]).
+    design_names=["kp", "kd"],
+    # Also possible: sensitivity=SensitivityStudy(vary=[...], nominal={...}), the study `assay
+    # run` adds and `assay sensitivity` runs without --vary; figures=..., run_figure=... (see
+    # `assay.cases.Case`).
+)
 
 
 if __name__ == "__main__":  # `python THIS_FILE.py` optimizes once, as a smoke test

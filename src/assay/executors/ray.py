@@ -1,19 +1,9 @@
-"""Where batches of blocks, and other independent tasks, run: this process or a Ray cluster.
+"""`RayExecutor`: tasks on the workers of a Ray cluster, or of a private local instance.
 
-An executor runs *tasks*: a task of block maxima is a run of whole blocks, and block `b` always
-draws from `jax.random.fold_in(key, b)`, so a certificate computed on a cluster equals the one
-computed here, to the bit, on the same platform. `LocalExecutor` runs in this process (what
-`executor=None` does). `RayExecutor` runs tasks on Ray workers: one actor per worker that loads
-the problem once from its spec (`assay.cases.load_problem`), compiles the chunk function once and
-serves many tasks. A problem holds closures, so it never travels; its spec does. The caller
-sends its problem's fingerprint (`assay.fingerprint.problem_fingerprint`) with every task, and a
-worker whose loaded problem has another one refuses the task, saying what differs: a spec that
-builds another problem than the one passed in (a cost changed in memory, say) is an error, never
-a certificate of the spec's problem.
-
-A worker that dies mid-task is restarted by Ray and its task runs again (on it or on another
-worker); results are deterministic, so nothing changes. Finished blocks reach the sampling store
-as they arrive, so a stopped run resumes.
+One Ray actor per worker, one CPU and one JAX device each, serves many tasks: its `context`
+(what tasks cache: loaded problems, compiled functions) lives as long as the actor. Items travel
+as Ray sends arguments, by cloudpickle. A worker that dies mid-task is restarted by Ray and its
+task runs again (on it or on another worker); tasks are deterministic, so nothing changes.
 
 With no address, `RayExecutor` starts a private local Ray instance for the run and shuts it down
 after it: every process listens on 127.0.0.1 only, and Ray's auth token and session files live in a
@@ -27,243 +17,41 @@ import contextlib
 import dataclasses
 import logging
 import os
-import re
 import shutil
 import tempfile
 import warnings
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-
-from assay._types import Design
-from assay.certify.sampling import (
-    BlockJob,
-    Layout,
-    OnBlocks,
-    ProblemSpec,
-    _check_problem_spec,
-    _chunk_function,
-    _run_tasks,
-    local_chunk_function,
+from assay.executors.base import (
+    OnResult,
+    TaskFunction,
+    apply_jax_settings,
+    jax_settings,
+    worker_xla_flags,
 )
-from assay.fingerprint import fingerprint_differences, problem_fingerprint
-from assay.problem import DesignProblem
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "TaskFunction", "load_cached"]
+__all__ = ["RayExecutor"]
 
 logger = logging.getLogger(__name__)
-
-TaskFunction = Callable[[dict[str, Any], Any], Any]
-"""`function(context, item) -> result`: a module-level function (it travels by name) run once per
-item; `context` is a dict that lives as long as the worker, for caching loaded problems
-(`load_cached`) and compiled functions."""
-
-OnResult = Callable[[int, Any], Any]
-"""`on_result(task_index, result)`, called in the calling process as each task finishes."""
 
 _WORKER_START_TIMEOUT_S = 300.0
 """Seconds the workers may take to start (a worker imports JAX; a cluster may add nodes)."""
 
-_JAX_SETTINGS = ("jax_enable_x64", "jax_numpy_rank_promotion", "jax_default_prng_impl")
-"""JAX settings the workers copy from the calling process, so they compute the same numbers."""
-
-
-@runtime_checkable
-class Executor(Protocol):
-    """Where tasks run. `LocalExecutor` and `RayExecutor` are the two implementations."""
-
-    @property
-    def devices(self) -> int:
-        """Devices a block task is sharded over (all workers' together, for provenance)."""
-        ...
-
-    def describe(self) -> str:
-        """A short description for provenance, e.g. `"local"` or `"ray (2 workers, local)"`."""
-        ...
-
-    def task_blocks(self, planned: int, remaining: int) -> int:
-        """Blocks per task, given what fits in memory (`planned`) and the blocks to do."""
-        ...
-
-    def run_blocks(
-        self,
-        problem: DesignProblem,
-        problem_spec: ProblemSpec | None,
-        job: BlockJob,
-        layout: Layout,
-        design: Design,
-        key: jax.Array,
-        tasks: Sequence[np.ndarray],
-        on_result: OnBlocks,
-    ) -> None:
-        """Compute `(maxima, failures, top)` of each task (equal-length index arrays) and pass
-        them to `on_result(task, maxima, failures, top)` as each task finishes."""
-        ...
-
-    def map(
-        self, function: TaskFunction, items: Sequence[Any], on_result: OnResult | None = None
-    ) -> list[Any]:
-        """`[function(context, item) for item in items]`, each item a task."""
-        ...
-
-
-def load_cached(context: dict[str, Any], spec: str, options: Mapping[str, Any]) -> DesignProblem:
-    """The problem `load_problem(spec, **options)`, loaded once per worker `context`.
-
-    Example:
-        >>> context = {}
-        >>> load_cached(context, "toy", {}) is load_cached(context, "toy", {})
-        True
-    """
-    from assay.cases import load_problem
-
-    problems = context.setdefault("problems", {})
-    name = repr((spec, sorted(options.items())))
-    if name not in problems:
-        problems[name] = load_problem(spec, **options)
-    return problems[name]
-
-
-def _refuse_other_problem(
-    problem_spec: ProblemSpec, expected: Mapping[str, Any], found: Mapping[str, Any]
-) -> None:
-    """Raise when the worker's problem's fingerprint is not the caller's (see `_Worker`)."""
-    if found["digest"] == expected["digest"]:
-        return
-    differences = fingerprint_differences(
-        expected, found, "the caller's problem", "the worker's problem"
-    )
-    spec, options = problem_spec
-    raise ValueError(
-        f"problem_spec {problem_spec!r} loads a problem that differs from the one given: "
-        f"{'; '.join(differences)}. The workers certify the problem the spec loads, so it must "
-        "build exactly the problem passed in: pass the problem "
-        f"assay.cases.load_problem({spec!r}, **{dict(options)!r}) itself, or make the spec "
-        "build this one (in-memory changes such as dataclasses.replace or freeze do not reach "
-        "the workers)"
-    )
-
-
-# --- in this process ----------------------------------------------------------------------------
-
-
-class LocalExecutor:
-    """Run every task in this process, one after another (what `executor=None` does).
-
-    Block tasks shard their block axis over this process's JAX devices (see `DESIGN.md`: set
-    `XLA_FLAGS=--xla_force_host_platform_device_count=<cores>` before JAX starts).
-
-    Example:
-        >>> executor = LocalExecutor()
-        >>> executor.map(lambda context, x: x * x, [1, 2, 3])
-        [1, 4, 9]
-    """
-
-    def __init__(self) -> None:
-        self._context: dict[str, Any] = {}
-
-    def __repr__(self) -> str:
-        return "LocalExecutor()"
-
-    def __enter__(self) -> LocalExecutor:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-    @property
-    def devices(self) -> int:
-        """This process's JAX devices."""
-        return len(jax.devices())
-
-    def describe(self) -> str:
-        """`"local"`."""
-        return "local"
-
-    def task_blocks(self, planned: int, remaining: int) -> int:
-        """All of `planned`: one jitted call per memory-sized chunk."""
-        return planned
-
-    def run_blocks(
-        self,
-        problem: DesignProblem,
-        problem_spec: ProblemSpec | None,
-        job: BlockJob,
-        layout: Layout,
-        design: Design,
-        key: jax.Array,
-        tasks: Sequence[np.ndarray],
-        on_result: OnBlocks,
-    ) -> None:
-        """Run the block tasks here; `problem_spec` is not needed (the problem is at hand).
-
-        The compiled chunk function is kept per problem (while the problem lives) and job, so
-        certifying a second design of the same problem, as `assay run` does, compiles nothing.
-        """
-        run_chunk = local_chunk_function(problem, job, layout, len(tasks[0]), self.devices)
-        _run_tasks(run_chunk, design, key, tasks, on_result)
-
-    def map(
-        self, function: TaskFunction, items: Sequence[Any], on_result: OnResult | None = None
-    ) -> list[Any]:
-        """`[function(context, item) for item in items]`, in order."""
-        results = []
-        for index, item in enumerate(items):
-            results.append(function(self._context, item))
-            if on_result is not None:
-                on_result(index, results[-1])
-        return results
-
-
-# --- on Ray -------------------------------------------------------------------------------------
-
 
 class _Worker:
-    """A Ray actor's state: one per worker process, holding loaded problems and compiled chunks."""
+    """A Ray actor's state: one per worker process, with the context its tasks cache in."""
 
     def __init__(self, settings: Mapping[str, Any]) -> None:
-        for name, value in settings.items():
-            jax.config.update(name, value)
+        apply_jax_settings(settings)
         self._context: dict[str, Any] = {}
-        self._chunks: dict[str, Any] = {}
 
     def pid(self) -> int:
         return os.getpid()
 
-    def blocks(
-        self,
-        problem_spec: ProblemSpec,
-        fingerprint: Mapping[str, Any],
-        job: BlockJob,
-        layout: Layout,
-        design: Design,
-        key_data: np.ndarray,
-        key_impl: str,
-        indices: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The blocks `indices` of the problem `problem_spec` loads, once its fingerprint is
-        found equal to the caller's `fingerprint` (checked on every task: the compiled chunk
-        is shared by every caller of the same spec and job)."""
-        spec, options = problem_spec
-        name = repr((spec, sorted(options.items()), job, layout, len(indices)))
-        if name not in self._chunks:
-            problem = job.prepare(load_cached(self._context, spec, options))
-            chunk = _chunk_function(
-                job.values(problem, layout), len(indices), 1, layout.group, job.top_values
-            )
-            self._chunks[name] = (problem_fingerprint(problem), chunk)
-        found, chunk = self._chunks[name]
-        _refuse_other_problem(problem_spec, fingerprint, found)
-        key = jax.random.wrap_key_data(jnp.asarray(key_data, dtype=jnp.uint32), impl=key_impl)
-        maxima, failures, top = chunk(design, key, indices)
-        return np.asarray(maxima), np.asarray(failures), np.asarray(top)
-
-    def call(self, function: TaskFunction, item: Any) -> Any:
-        return function(self._context, item)
+    def call(self, task: TaskFunction, item: Any) -> Any:
+        return task(self._context, item)
 
 
 _ACTOR_CLASS: Any = None
@@ -276,12 +64,6 @@ def _actor_class() -> Any:
 
         _ACTOR_CLASS = ray.remote(_Worker)
     return _ACTOR_CLASS
-
-
-def _worker_xla_flags(flags: str) -> str:
-    """The caller's `XLA_FLAGS` with one host device per worker (a worker is one core's task)."""
-    flags = re.sub(r"--xla_force_host_platform_device_count=\S*", "", flags)
-    return f"{flags} --xla_force_host_platform_device_count=1".strip()
 
 
 @dataclasses.dataclass
@@ -306,8 +88,6 @@ class RayExecutor:
         num_cpus: CPUs of a local instance (`None`: this machine's). Ignored with an address.
         max_retries: times a task is run again after its worker died (Ray restarts the actor
             as often), and times assay resubmits it after that.
-        tasks_per_worker: block tasks per worker that a run aims for (smaller tasks balance the
-            load and lose less when a worker dies; larger ones cost less overhead).
         worker_env: further environment variables for the workers. `XLA_FLAGS` defaults to the
             caller's with one host device per worker.
         temp_dir: where a local instance's temporary directory is made (default: the system's
@@ -318,10 +98,8 @@ class RayExecutor:
     calls.
 
     Example:
-        >>> with RayExecutor(num_workers=1) as executor:  # doctest: +SKIP
-        ...     certificate = assay.certify(
-        ...         problem, design, key=key, executor=executor, problem_spec=("agv", {})
-        ...     )
+        >>> with RayExecutor(num_workers=2) as executor:  # doctest: +SKIP
+        ...     certificate = assay.certify(problem, design, key=key, executor=executor)
     """
 
     def __init__(
@@ -331,7 +109,6 @@ class RayExecutor:
         *,
         num_cpus: int | None = None,
         max_retries: int = 3,
-        tasks_per_worker: int = 4,
         worker_env: Mapping[str, str] | None = None,
         temp_dir: str | os.PathLike[str] | None = None,
     ) -> None:
@@ -344,7 +121,6 @@ class RayExecutor:
             ("num_workers", num_workers, 1),
             ("num_cpus", num_cpus, 1),
             ("max_retries", max_retries, 0),
-            ("tasks_per_worker", tasks_per_worker, 1),
         ):
             if value is None and name in ("num_workers", "num_cpus"):
                 continue
@@ -359,7 +135,6 @@ class RayExecutor:
         self.num_workers = num_workers
         self.num_cpus = num_cpus
         self.max_retries = max_retries
-        self.tasks_per_worker = tasks_per_worker
         self.worker_env = env
         self.temp_dir = None if temp_dir is None else os.fspath(temp_dir)
         self._session: _Session | None = None
@@ -478,9 +253,8 @@ class RayExecutor:
         return _Session(actors, pids, owns_ray, temporary, before, environment)
 
     def _new_actor(self) -> Any:
-        env = {"XLA_FLAGS": _worker_xla_flags(os.environ.get("XLA_FLAGS", ""))}
+        env = {"XLA_FLAGS": worker_xla_flags(os.environ.get("XLA_FLAGS", ""))}
         env.update(self.worker_env)
-        settings = {name: getattr(jax.config, name) for name in _JAX_SETTINGS}
         return (
             _actor_class()
             .options(
@@ -489,7 +263,7 @@ class RayExecutor:
                 max_task_retries=self.max_retries,
                 runtime_env={"env_vars": env},
             )
-            .remote(settings)
+            .remote(jax_settings())
         )
 
     def _stop(self, session: _Session) -> None:
@@ -514,13 +288,14 @@ class RayExecutor:
 
     @property
     def workers(self) -> int:
-        """Worker actors of the running session (0 when not running)."""
-        return 0 if self._session is None else len(self._session.actors)
+        """Worker actors of the running session, else `num_workers` (or 1 when `None`: the
+        cluster's CPUs are known once it runs)."""
+        return len(self._session.actors) if self._session is not None else self.num_workers or 1
 
     @property
     def devices(self) -> int:
-        """Workers of the running session (each one device), else `num_workers` or 1."""
-        return self.workers or self.num_workers or 1
+        """`workers`: each worker is one JAX device."""
+        return self.workers
 
     def describe(self) -> str:
         """`"ray (<workers> workers, <address or local>)"`."""
@@ -536,69 +311,23 @@ class RayExecutor:
         self._session.pids = [int(pid) for pid in pids]
         return list(self._session.pids)
 
-    def task_blocks(self, planned: int, remaining: int) -> int:
-        """At most `planned`, small enough for `tasks_per_worker` tasks per worker."""
-        share = -(-remaining // (self.devices * self.tasks_per_worker))
-        return max(1, min(planned, share))
-
     # --- work -----------------------------------------------------------------------------------
 
-    def run_blocks(
-        self,
-        problem: DesignProblem,
-        problem_spec: ProblemSpec | None,
-        job: BlockJob,
-        layout: Layout,
-        design: Design,
-        key: jax.Array,
-        tasks: Sequence[np.ndarray],
-        on_result: OnBlocks,
-    ) -> None:
-        """Run block tasks on the workers, which load the problem from `problem_spec`."""
-        problem_spec = _check_problem_spec(problem_spec)
-        if problem_spec is None:
-            raise ValueError(
-                "a RayExecutor needs problem_spec=(spec, options), e.g. ('agv', {}) or "
-                "('path/to/file.py:factory', {}): its workers load the problem themselves"
-            )
-        import ray
-
-        # What the workers must load: the caller's problem as the job simulates it.
-        fingerprint = problem_fingerprint(job.prepare(problem))
-        key_data = np.asarray(jax.random.key_data(key))
-        key_impl = str(jax.random.key_impl(key))
-        with self._running():
-            design_ref = ray.put(jax.tree_util.tree_map(np.asarray, design))
-
-            def submit(actor: Any, task: int) -> Any:
-                return actor.blocks.remote(
-                    problem_spec,
-                    fingerprint,
-                    job,
-                    layout,
-                    design_ref,
-                    key_data,
-                    key_impl,
-                    tasks[task],
-                )
-
-            self._schedule(len(tasks), submit, lambda task, value: on_result(task, *value))
-
     def map(
-        self, function: TaskFunction, items: Sequence[Any], on_result: OnResult | None = None
+        self, task: TaskFunction, items: Sequence[Any], on_result: OnResult | None = None
     ) -> list[Any]:
-        """`[function(context, item) for item in items]`, each item a task on some worker."""
+        """`[task(context, item) for item in items]`, each item a task on some worker."""
         items = list(items)
         results: list[Any] = [None] * len(items)
 
-        def deliver(task: int, value: Any) -> None:
-            results[task] = value
+        def deliver(index: int, value: Any) -> None:
+            results[index] = value
             if on_result is not None:
-                on_result(task, value)
+                on_result(index, value)
 
         with self._running():
             self._schedule(
-                len(items), lambda actor, task: actor.call.remote(function, items[task]), deliver
+                len(items), lambda actor, index: actor.call.remote(task, items[index]), deliver
             )
         return results
 
