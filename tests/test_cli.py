@@ -735,3 +735,10 @@ def test_certify_refuses_a_design_of_changed_code_unless_allowed(capsys, tmp_pat
     provenance = json.loads((out / "certificate-worst-case.json").read_text())["provenance"]
     assert provenance["design_file_code_changes"]
     assert any("cost" in change for change in provenance["design_file_code_changes"])
+
+
+def test_the_batteries_the_command_offers_are_the_librarys():
+    from assay.certify.coverage import BATTERIES
+    from assay.cli import BATTERY_NAMES
+
+    assert tuple(BATTERIES) == BATTERY_NAMES

@@ -77,6 +77,11 @@ def table(rows: Sequence[Sequence[Any]], header: Sequence[str] | None = None) ->
 # --- commands ------------------------------------------------------------------------------------
 
 
+BATTERY_NAMES = ("quick", "full", "pot")
+"""The names of `assay.certify.coverage.BATTERIES` (kept here so that the parser does not
+import the statistics; a test checks that they agree)."""
+
+
 def _executor(args: argparse.Namespace):
     """The executor the command line asks for: None (this process), a Ray or a Dask executor."""
     choice = getattr(args, "executor", "local")
@@ -890,10 +895,11 @@ def build_parser() -> argparse.ArgumentParser:
     coverage = commands.add_parser("coverage", help="how often bounds hold on known parents")
     coverage.add_argument(
         "--battery",
-        choices=("quick", "full"),
+        choices=BATTERY_NAMES,
         help="run a battery of the stated bound over parents, block sizes and block counts "
         "(quick: 6 parents at 200 blocks of 100; full: every parent at block sizes 10, 100, "
-        "1000 and 100, 200, 1000 blocks, 200 certificates each)",
+        "1000 and 100, 200, 1000 blocks, 200 certificates each; pot: 8 parents at 200 blocks "
+        "of 100, the threshold model beside the stated bound on the same blocks)",
     )
     coverage.add_argument("--parents", help="comma-separated parents (default: all)")
     coverage.add_argument(
