@@ -44,7 +44,9 @@ def _gradient_figures() -> dict[str, float]:
     return figures
 
 
-def _maxima_seconds(blocks: int, precision: str = "double") -> tuple[float, float]:
+def _maxima_seconds(
+    blocks: int, precision: str = "double", metric: str = "max_estimation_error"
+) -> tuple[float, float]:
     """(seconds for `blocks` blocks of 1,000 once compiled, seconds to compile the chunk).
 
     The warm-up runs enough blocks for the same chunk plan as the timed run, so that the timed
@@ -53,7 +55,7 @@ def _maxima_seconds(blocks: int, precision: str = "double") -> tuple[float, floa
     problem = agv.problem("corrected")
     design = problem.design
     key = jax.random.key(0)
-    runs = dict(key=key, metric="max_estimation_error", block_size=1000, precision=precision)
+    runs = dict(key=key, metric=metric, block_size=1000, precision=precision)
     warm = block_maxima(problem, design, blocks=min(blocks, 64), start=blocks, **runs)
     started = time.perf_counter()
     timed = block_maxima(problem, design, blocks=blocks, **runs)

@@ -139,9 +139,17 @@ def _option_value(text: str) -> Any:
 
 
 def _load(args: argparse.Namespace):
-    from assay.cases import load_problem
+    """The case's problem, with the metric "requirement" of `--spec` where one is given."""
+    from assay.cases import load_case, load_problem
 
-    return load_problem(args.case, **_problem_options(args))
+    problem = load_problem(args.case, **_problem_options(args))
+    spec = getattr(args, "spec", None)
+    if spec is None:
+        return problem
+    try:
+        return load_case(args.case).requirement(spec, problem)
+    except ValueError as error:
+        raise UsageError(f"--spec: {error}") from None
 
 
 def command_cases(args: argparse.Namespace) -> int:
@@ -233,6 +241,7 @@ _RUN_SETTINGS = (
     "precision",
     "fit",
     "threshold",
+    "spec",
 )
 """The `RunConfig` fields that `run` and `ablate` take as options. Their parsers default them to
 None, so that a setting given on the command line is told apart from one left out: left out, it
@@ -366,7 +375,8 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     )
     problem = _load(args)
     check_settings(problem, metric=args.metric)
-    metric = certified_metric(args.case, args.metric, problem)
+    asked = args.metric if args.metric is not None or args.spec is None else "requirement"
+    metric = certified_metric(args.case, asked, problem)
     design = problem.design
     code_changes: tuple[str, ...] = ()
     if args.design:
@@ -391,6 +401,7 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
             seed=args.seed,
             block_size=args.block_size,
             precision=args.precision,
+            spec=args.spec,
         )
     )
     # The streams of `assay run` with this seed: the same blocks, and a fit key that is no
@@ -399,7 +410,8 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     common = dict(
         progress=None if args.quiet else SimulationProgress(kind),
         executor=_executor(args),
-        problem_spec=(args.case, _problem_options(args)),
+        # A problem with a --spec requirement is sent to remote workers by value.
+        problem_spec=(args.case, _problem_options(args)) if args.spec is None else None,
         key=stream(args.seed),
         metric=metric,
         blocks=args.blocks,
@@ -790,6 +802,11 @@ _METRIC_HELP = (
     "certify_metric, else cost)"
 )
 """One help text for `--metric` in every command: the rule of `assay.cases.certified_metric`."""
+_SPEC_HELP = (
+    "an STL requirement on the case's signals, e.g. \"G(clearance > 0) & F[0,30](goal_distance < "
+    '0.5)": the metric "requirement" becomes its violation (negative robustness) and is '
+    "certified unless --metric names another (docs/stl.md)"
+)
 _FIT_HELP = "how the GEV is fitted: maximum likelihood (mle, the default) or NUTS (bayes)"
 _LEVEL_HELP = "the bound's content and confidence (0.97)"
 _CERTIFY_SEED_HELP = "random seed; with the seed of an `assay run`, its blocks and fit key (0)"
@@ -835,6 +852,7 @@ def build_parser() -> argparse.ArgumentParser:
         _add_sampling_options(sub)
         sub.add_argument("--fit", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
         sub.add_argument("--metric", help=_METRIC_HELP)
+        sub.add_argument("--spec", help=_SPEC_HELP)
         _add_executor_options(sub)
         sub.add_argument("--out", help="run directory (default runs/CASE)")
         sub.set_defaults(handler=handler, **dict.fromkeys(_RUN_SETTINGS))
@@ -856,6 +874,7 @@ def build_parser() -> argparse.ArgumentParser:
             "records the differences",
         )
         sub.add_argument("--metric", help=_METRIC_HELP)
+        sub.add_argument("--spec", help=_SPEC_HELP)
         _add_sampling_options(sub)
         sub.add_argument("--method", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
         sub.add_argument("--level", type=float, default=0.97, help=_LEVEL_HELP)

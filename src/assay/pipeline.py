@@ -38,6 +38,7 @@ from assay.optimize import CONSTRAINED_METHODS, METHODS, Status, optimize
 from assay.problem import DesignProblem
 from assay.report.html import write_report
 from assay.runs import now, versions, write_optimization
+from assay.stl import Requirement
 
 logger = logging.getLogger(__name__)
 
@@ -142,6 +143,11 @@ _SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "threshold": (
         lambda v: v is None or _number(v),
         "a finite number (left out: the stated bound)",
+    ),
+    "spec": (
+        lambda v: v is None or _name(v),
+        "an STL requirement on the case's signals, e.g. "
+        '"G(clearance > 0) & F(goal_distance < 0.5)"',
     ),
 }
 
@@ -267,6 +273,9 @@ class RunConfig:
         confidence: confidence of the bound.
         threshold: the worst-case certificates count the runs above it (None: above their
             stated bound).
+        spec: an STL requirement on the case's signals (`assay.stl` text, `Case.signals`):
+            the problem's metric "requirement" becomes its violation (the negative
+            robustness), and the run certifies it unless `metric` names another.
     """
 
     case: str = "agv"
@@ -286,6 +295,7 @@ class RunConfig:
     content: float = 0.97
     confidence: float = 0.97
     threshold: float | None = None
+    spec: str | None = None
 
     def __post_init__(self) -> None:
         check_settings(
@@ -316,7 +326,7 @@ class RunConfig:
         """
         problem = self.problem()
         check_settings(problem, metric=self.metric, method=self.method)
-        certified_metric(self.case, self.metric, problem)
+        certified_metric(self.case, self._metric_asked(), problem)
         check_precision(self.precision, problem.design)
         if out is not None:
             check_output(out)
@@ -357,13 +367,28 @@ class RunConfig:
             raise ValueError(f"{path}: {error}") from None
 
     def problem(self) -> DesignProblem:
-        """The design problem this configuration names."""
-        return load_problem(self.case, **self.options)
+        """The design problem this configuration names (with its `spec`'s requirement)."""
+        problem = load_problem(self.case, **self.options)
+        if self.spec is None:
+            return problem
+        try:
+            return load_case(self.case).requirement(self.spec, problem)
+        except ValueError as error:
+            raise SettingError("spec", self.spec, _SETTINGS["spec"][1], str(error)) from None
 
     def certified_metric(self) -> str:
-        """The metric to certify: `metric`, else the case's `certify_metric`, else "cost"
-        (`assay.cases.certified_metric`, the rule of every command)."""
-        return certified_metric(self.case, self.metric)
+        """The metric to certify: `metric`, else "requirement" with a `spec`, else the case's
+        `certify_metric`, else "cost" (`assay.cases.certified_metric`, the rule of every
+        command)."""
+        return certified_metric(self.case, self._metric_asked())
+
+    def _metric_asked(self) -> str | None:
+        return self.metric if self.metric is not None or self.spec is None else "requirement"
+
+    def problem_spec(self) -> tuple[str, dict[str, Any]] | None:
+        """How a remote executor's workers load the problem themselves: `(case, options)`;
+        `None` (the problem travels by value, `assay.shipping`) when a `spec` adds to it."""
+        return (self.case, self.options) if self.spec is None else None
 
     def sensitivity_study(self) -> SensitivityStudy | None:
         """The case's sensitivity study (`Case.sensitivity`), if it has one."""
@@ -438,7 +463,7 @@ def run(
         confidence=config.confidence,
         fit_key=_keys.fit_key(config.seed),
         executor=executor,
-        problem_spec=(config.case, config.options),
+        problem_spec=config.problem_spec(),
     )
     certificates = {}
     for label, design in [("initial", problem.design), ("optimized", result.design)]:
@@ -623,16 +648,22 @@ def write_worst_runs(
     return out / "worst_runs.json"
 
 
+ROBUSTNESS_RUNS = 4000
+"""Runs per design in the histogram of a certified requirement's robustness (requirement.png)."""
+
+
 def write_figures(
     config: RunConfig, problem: DesignProblem, designs: dict[str, Any], out: Path
 ) -> list[Path]:
-    """The case's own figures (`Case.figures`) and the certificates' CDFs, as PNG files."""
+    """The case's own figures (`Case.figures`) and the certificates' CDFs, as PNG files; where
+    the certified metric is an STL requirement (`RunConfig.spec`), the histogram of its
+    robustness over `ROBUSTNESS_RUNS` runs of each design with the certified worst case."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from assay.report.figures import plot_cdf_comparison, plot_certificate_cdf
+    from assay.report.figures import plot_cdf_comparison, plot_certificate_cdf, plot_robustness
 
     folder = out / "figures"
     folder.mkdir(exist_ok=True)
@@ -649,6 +680,15 @@ def write_figures(
         figures["sensitivity-cdf.png"] = plot_certificate_cdf(
             Certificate.load(out / "certificate-sensitivity.json")
         )
+    metric = config.certified_metric()
+    requirement = getattr(problem.metric(metric), "__self__", None)
+    if isinstance(requirement, Requirement):
+        phis = problem.sample_exogenous(_keys.figures_key(config.seed), ROBUSTNESS_RUNS)
+        robustness = {
+            label: -np.asarray(problem.evaluate(design, phis, metric, chunk_size=1000))
+            for label, design in designs.items()
+        }
+        figures["requirement.png"] = plot_robustness(robustness, certificates, requirement.text)
     hook = load_case(config.case).figures
     if hook is not None:
         key = _keys.figures_key(config.seed)

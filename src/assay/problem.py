@@ -556,6 +556,74 @@ class DesignProblem:
                 )
         return dataclasses.replace(self, frozen={**self.frozen, **values})
 
+    def with_metrics(self, **metrics: Cost) -> DesignProblem:
+        """A new problem with these metrics added (a metric of the same name is replaced).
+
+        Each new metric is checked on one simulation of the initial design (shapes only, with
+        `jax.eval_shape`: nothing is simulated): it must return a scalar, and an error it raises
+        when it reads the trace (an STL requirement that names a signal the trace does not
+        provide, say) is raised here, naming the metric, instead of at the first certificate.
+
+        Raises:
+            ValueError: a metric is called "cost" (the cost is always a metric, as `cost`), is
+                not a function, or fails on the trace.
+
+        Example:
+            >>> peaked = toy_problem.with_metrics(magnitude=lambda trace: jnp.abs(trace))
+            >>> sorted(peaked.metric_functions)
+            ['cost', 'magnitude']
+        """
+        if "cost" in metrics:
+            raise ValueError(
+                "a metric cannot be called 'cost': the problem's cost is always the metric "
+                "'cost'; give it another name, or replace the cost with dataclasses.replace"
+            )
+        for name, function in metrics.items():
+            if not callable(function):
+                raise ValueError(
+                    f"metric {name!r} must be a function of the trace, got "
+                    f"{type(function).__name__}"
+                )
+
+        def one_trace(key: Key) -> Trace:
+            phi = jax.tree_util.tree_map(lambda leaf: leaf[0], self._draws(key, 1))
+            return self.simulate(self.design, phi)
+
+        trace = jax.eval_shape(one_trace, jax.random.key(0))
+        for name, function in metrics.items():
+            try:
+                shape = jax.eval_shape(function, trace).shape
+            except ValueError as error:
+                raise ValueError(f"metric {name!r}: {error}") from None
+            if shape != ():
+                raise ValueError(
+                    f"metric {name!r} must return a scalar, got an array of shape {shape}"
+                )
+        return dataclasses.replace(self, metrics={**dict(self.metrics or {}), **metrics})
+
+    def with_constraints(self, constraints: Constraints) -> DesignProblem:
+        """A new problem whose constraints are its own followed by `constraints(theta) >= 0`.
+
+        Example:
+            >>> capped = toy_problem.with_constraints(lambda theta: 2.0 - theta)
+            >>> capped.constraints(jnp.array([1.0]))
+            Array([1.], dtype=float64)
+        """
+        if not callable(constraints):
+            raise ValueError(
+                f"constraints must be a function theta -> vector, got {type(constraints).__name__}"
+            )
+        existing = self.constraints
+        if existing is None:
+            return dataclasses.replace(self, constraints=constraints)
+
+        def joined(theta: Design) -> jax.Array:
+            return jnp.concatenate(
+                [jnp.atleast_1d(existing(theta)), jnp.atleast_1d(constraints(theta))]
+            )
+
+        return dataclasses.replace(self, constraints=joined)
+
     @property
     def varying(self) -> list[str]:
         """Exogenous names that are drawn at random (not frozen), sorted."""

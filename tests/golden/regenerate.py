@@ -29,9 +29,11 @@ The functions below compute each item; the test calls the same functions on the 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import os
+import platform
 import subprocess
 from collections.abc import Mapping
 from pathlib import Path
@@ -46,6 +48,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.flatten_util  # noqa: E402
 import jaxlib  # noqa: E402
 import numpy as np  # noqa: E402
+import scipy  # noqa: E402
 
 import assay  # noqa: E402
 from assay.cases import load_problem  # noqa: E402
@@ -94,7 +97,23 @@ def environment() -> dict[str, Any]:
         "jax": jax.__version__,
         "jaxlib": jaxlib.__version__,
         "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "cpu": cpu(),
     }
+
+
+def cpu() -> str:
+    """The processor's model and a digest of its instruction-set flags: XLA compiles for the
+    instructions it finds, so another processor may round the same program differently."""
+    model, flags = platform.machine(), ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            name, _, value = line.partition(":")
+            if name.strip() == "model name" and model == platform.machine():
+                model = f"{model} {value.strip()}"
+            if name.strip() in ("flags", "Features") and not flags:
+                flags = hashlib.sha256(" ".join(sorted(value.split())).encode()).hexdigest()[:12]
+    return f"{model} (flags {flags or 'unknown'})"
 
 
 def block_maxima(case: str) -> dict[str, np.ndarray]:

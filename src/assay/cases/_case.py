@@ -76,6 +76,11 @@ class Case:
             factory builds (`DesignProblem.design_names`): reports, summaries, design.json and
             printed designs use them. A factory that names its entries itself must give the
             same names; `None` leaves the naming to the factory.
+        signals: `signals(trace) -> {name: array over time}`, the signals of one run that an
+            STL requirement given on the command line reads (`--spec`, `RunConfig.spec`;
+            `assay.stl.Requirement`); `None`: the case takes no requirement.
+        dt: the time step of the signals, in the time units of a requirement's intervals
+            (given with `signals`, and only with it).
 
     Example:
         >>> from assay.cases import toy
@@ -92,6 +97,8 @@ class Case:
     figures: Callable[..., Mapping[str, Any]] | None = None
     run_figure: Callable[..., Any] | None = None
     design_names: Sequence[str] | None = None
+    signals: Callable[[Any], Mapping[str, Any]] | None = None
+    dt: float | None = None
 
     def __post_init__(self) -> None:
         if not callable(self.factory):
@@ -126,6 +133,40 @@ class Case:
             if len(set(names)) != len(names):
                 raise ValueError(f"Case's design_names must be distinct, got {list(names)!r}")
             object.__setattr__(self, "design_names", tuple(names))
+        if self.signals is not None and not callable(self.signals):
+            raise ValueError(
+                "Case's signals must be a function trace -> {name: array over time}, got "
+                f"{type(self.signals).__name__}"
+            )
+        if (self.signals is None) != (self.dt is None):
+            raise ValueError(
+                "Case's signals and dt go together: give both (the signals of a run and their "
+                f"time step) or neither, got signals={self.signals!r} and dt={self.dt!r}"
+            )
+
+    def requirement(self, text: str, problem: DesignProblem) -> DesignProblem:
+        """`problem` with the metric "requirement": the violation of the STL `text` on this
+        case's signals (replacing a "requirement" metric the factory made).
+
+        Raises:
+            ValueError: the case declares no signals, or the requirement does not parse or
+                does not fit the case's runs (an unknown signal, a window past the horizon).
+
+        Example:
+            >>> from assay.cases import agv
+            >>> p = agv.CASE.requirement("G(clearance > 0.1)", agv.problem())
+            >>> "requirement" in p.metric_functions
+            True
+        """
+        from assay.stl import Requirement
+
+        if self.signals is None or self.dt is None:
+            raise ValueError(
+                "this case declares no signals for a requirement to read: give its Case "
+                "signals=function(trace) -> {name: array over time} and dt=the time step"
+            )
+        requirement = Requirement(text, self.signals, self.dt)
+        return problem.with_metrics(requirement=requirement.violation)
 
     def named(self, problem: DesignProblem) -> DesignProblem:
         """`problem` with this case's `design_names` (unchanged where the case names none).

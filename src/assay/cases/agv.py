@@ -37,6 +37,7 @@ from assay.blocks.entries import Matrix, Vector
 from assay.cases import Case
 from assay.distributions import SinglePrecisionNormal
 from assay.problem import DesignProblem
+from assay.stl import Requirement
 
 __all__ = [
     "CASE",
@@ -51,6 +52,7 @@ __all__ = [
     "OBSTACLE_RADIUS",
     "PAPER_OPTIMUM",
     "PROCESS_COVARIANCE",
+    "REQUIREMENT",
     "STEPS",
     "VARIANTS",
     "AGVTrace",
@@ -64,6 +66,7 @@ __all__ = [
     "plot_trajectories",
     "problem",
     "run_figure",
+    "signals",
     "simulate",
     "step",
     "trajectories",
@@ -81,6 +84,9 @@ OBSTACLES = np.array(
     [(-1.5 - 0.01 * k, sign * (0.4 + 0.1 * k)) for sign in (1.0, -1.0) for k in range(6)]
 )
 """Obstacle centres (12, 2): two rows of discs forming a wall with a door around y = 0."""
+REQUIREMENT = "G[0,30](clearance > 0) & F[0,30](goal_distance < 0.5)"
+"""The AGV's requirement (`assay.stl` text; the metric "requirement" is its violation): never
+touch an obstacle, and come within 0.5 m of the goal within the 30 s horizon."""
 INITIAL_MEAN = np.array([-2.2, 0.5, 0.0])
 """Mean initial state [x, y, θ]; the EKF starts here."""
 INITIAL_COVARIANCE = 0.001 * np.eye(3)
@@ -461,6 +467,32 @@ def max_estimation_error(trace: AGVTrace) -> Float[Array, ""]:
     return jnp.sqrt(jnp.max(jnp.sum(error * error, axis=-1)))
 
 
+def signals(trace: AGVTrace) -> dict[str, Float[Array, " T+1"]]:
+    """The signals a requirement on an AGV run reads (`assay.stl`), one sample per time step DT.
+
+    - `goal_distance`: |p_t - goal| (m);
+    - `clearance`: the distance from p_t to the nearest obstacle disc's edge (m; < 0 inside one);
+    - `estimation_error`: |p_t - p̂_t|, the xy error of the EKF's estimate (m).
+
+    Example:
+        >>> import jax
+        >>> p = problem()
+        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
+        >>> sorted(signals(simulate(p.design, phi)))
+        ['clearance', 'estimation_error', 'goal_distance']
+    """
+    position = trace.states[:, :2]
+    centres = jnp.asarray(OBSTACLES, position.dtype)
+    to_centres = jnp.linalg.norm(position[:, None, :] - centres[None], axis=-1)
+    return {
+        "goal_distance": jnp.linalg.norm(
+            position - jnp.asarray(GOAL, position.dtype)[None], axis=-1
+        ),
+        "clearance": jnp.min(to_centres, axis=-1) - OBSTACLE_RADIUS,
+        "estimation_error": jnp.linalg.norm(position - trace.estimates[:, :2], axis=-1),
+    }
+
+
 def _step_noise(covariance: np.ndarray, dtype: Any) -> dist.Distribution:
     """Independent N(0, diag(covariance)) noise at each of the STEPS steps, as one event.
 
@@ -509,7 +541,10 @@ def problem(variant: str = "corrected") -> DesignProblem:
         cost=cost,
         lower=LOWER,
         upper=UPPER,
-        metrics={"max_estimation_error": max_estimation_error},
+        metrics={
+            "max_estimation_error": max_estimation_error,
+            "requirement": Requirement(REQUIREMENT, signals, DT).violation,
+        },
         name=f"agv-{variant}",
         design_names=DESIGN_NAMES,
     )
@@ -688,5 +723,7 @@ CASE = Case(
     figures=figures,
     run_figure=run_figure,
     design_names=DESIGN_NAMES,
+    signals=signals,
+    dt=DT,
 )
 """The AGV case, as `assay run agv` and the other commands find it (`assay.cases.load_case`)."""

@@ -31,13 +31,15 @@ def certificate_folder(
     seed: int,
     block_size: int,
     precision: str,
+    spec: str | None = None,
 ) -> Path:
     """`runs/COMMAND-CASE-HASH`: the default folder of a certificate of `design`.
 
     HASH (8 hex digits) is of what the stored blocks depend on: the case (a file by its full
     path) and its options, the design (`assay.fingerprint.design_hash`), the metric, the
-    varied names (`None`: every name of `problem` that is not frozen), the seed, the block size
-    and the precision. CASE is the built-in case's name or the problem file's stem.
+    varied names (`None`: every name of `problem` that is not frozen), the seed, the block size,
+    the precision and the STL requirement `spec` (`--spec`), where one is given. CASE is the
+    built-in case's name or the problem file's stem.
 
     Example:
         >>> from assay.cases import load_problem
@@ -51,7 +53,7 @@ def certificate_folder(
     """
     path, separator, factory = case.rpartition(":")
     where = f"{Path(path).resolve()}:{factory}" if separator else case
-    identity = {
+    identity: dict[str, Any] = {
         "case": where,
         "options": dict(options),
         "design": design_hash(problem, design),
@@ -61,6 +63,8 @@ def certificate_folder(
         "block_size": block_size,
         "precision": precision,
     }
+    if spec is not None:
+        identity["spec"] = spec
     text = json.dumps(identity, sort_keys=True, default=str)
     digest = hashlib.sha256(text.encode()).hexdigest()[:8]
     return Path("runs") / f"{command}-{Path(path or case).stem}-{digest}"

@@ -21,7 +21,12 @@ from assay.certify.gev import gev_cdf
 if TYPE_CHECKING:
     from assay.certify.certificate import Certificate
 
-__all__ = ["plot_cdf_comparison", "plot_certificate_cdf", "plot_certificate_histogram"]
+__all__ = [
+    "plot_cdf_comparison",
+    "plot_certificate_cdf",
+    "plot_certificate_histogram",
+    "plot_robustness",
+]
 
 
 def _axes(ax: Axes | None) -> tuple[Figure, Axes]:
@@ -255,4 +260,64 @@ def plot_cdf_comparison(certificates: Mapping[str, Certificate], ax: Axes | None
     ax.set_ylabel("P(block maximum ≤ x)")
     ax.set_ylim(-0.02, 1.02)
     ax.legend(loc="lower right", fontsize="small")
+    return figure
+
+
+def plot_robustness(
+    robustness: Mapping[str, np.ndarray],
+    certificates: Mapping[str, Certificate],
+    requirement: str,
+    ax: Axes | None = None,
+) -> Figure:
+    """Histograms of an STL requirement's robustness over runs, with each certificate on it.
+
+    A certificate of the metric "requirement" bounds its violation (the negative robustness):
+    its stated bound b says that the worst run of a block has robustness at least -b, drawn as
+    a dashed line in the design's colour; robustness below 0 fails the requirement.
+
+    Args:
+        robustness: label -> the robustness of each of a set of runs of that design.
+        certificates: label -> the certificate of the requirement for that design (a label
+            without one draws only its histogram).
+        requirement: the requirement's text, for the title.
+        ax: axes to draw on; `None` makes a new figure.
+
+    Returns:
+        The figure holding the axes.
+
+    Example:
+        >>> figure = plot_robustness({"initial": np.array([0.1, 0.3, -0.05])}, {}, "G(x > 0)")
+        >>> figure.axes[0].get_xlabel()
+        'robustness (< 0: the requirement fails)'
+    """
+    if not isinstance(robustness, Mapping) or not robustness:
+        raise ValueError(
+            f"robustness must be a non-empty mapping label -> values, got {robustness!r}"
+        )
+    figure, ax = _axes(ax)
+    for index, (label, values) in enumerate(robustness.items()):
+        color = f"C{index % 10}"
+        values = _finite(np.asarray(values, dtype=np.float64))
+        failing = np.mean(values < 0.0) if values.size else 0.0
+        ax.hist(
+            values,
+            bins=60,
+            color=color,
+            alpha=0.45,
+            label=f"{label}: {values.size} runs, {failing:.2%} fail",
+        )
+        certificate = certificates.get(label)
+        bound = None if certificate is None else certificate.bound
+        if bound is not None and math.isfinite(bound):
+            ax.axvline(
+                -bound,
+                color=color,
+                linestyle="--",
+                label=f"{label}: worst run of a block ≥ {_number(-bound)} (certified)",
+            )
+    ax.axvline(0.0, color="black", linewidth=0.8)
+    ax.set_xlabel("robustness (< 0: the requirement fails)")
+    ax.set_ylabel("runs")
+    ax.set_title(requirement, fontsize="small")
+    ax.legend(loc="upper right", fontsize="small")
     return figure
