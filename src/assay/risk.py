@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, ClassVar
 import jax
 import jax.numpy as jnp
 
+from assay._text import parse_error, real
 from assay._types import Scalar, Vector
 
 if TYPE_CHECKING:
@@ -79,16 +80,6 @@ def _check_metric(metric: object) -> str:
             f"'max_estimation_error', got {metric!r}"
         )
     return metric
-
-
-def _real(value: object, what: str) -> float:
-    """`value` as a finite float, or a ValueError naming `what`."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{what} must be a real number, got {value!r} ({type(value).__name__})")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ValueError(f"{what} must be finite, got {value!r}")
-    return number
 
 
 class Term:
@@ -221,7 +212,7 @@ class CVaR(Term):
     _order: ClassVar[int] = 2
 
     def __post_init__(self) -> None:
-        alpha = _real(self.alpha, "alpha")
+        alpha = real(self.alpha, "alpha")
         if not 0.0 < alpha < 1.0:
             raise ValueError(
                 f"alpha must be in (0, 1), got {self.alpha!r}: cvar(0.99) averages the worst "
@@ -230,7 +221,7 @@ class CVaR(Term):
         object.__setattr__(self, "alpha", alpha)
         _check_metric(self.metric)
         if self.smooth is not None:
-            tau = _real(self.smooth, "smooth")
+            tau = real(self.smooth, "smooth")
             if tau <= 0.0:
                 raise ValueError(
                     f"smooth must be a positive temperature (in the metric's units) or None "
@@ -336,7 +327,7 @@ def _cvar_smooth(values: Vector, level: float, tau: float) -> Scalar:
 
 
 def _weight(value: object) -> float:
-    weight = _real(value, "a risk's weight")
+    weight = real(value, "a risk's weight")
     if weight < 0.0:
         raise ValueError(
             f"a risk's weight must be >= 0, got {value!r}: a risk is a sum of penalties "
@@ -691,20 +682,6 @@ def _tokens(text: str) -> list[_Token]:
     return tokens
 
 
-def _error(text: str, offset: int, expected: str, found: str) -> ValueError:
-    """ "expected X at column C, found Y", with the line and a caret under the column."""
-    start = text.rfind("\n", 0, offset) + 1
-    end = text.find("\n", offset)
-    line = text[start : None if end < 0 else end]
-    column = offset - start + 1
-    where = f"column {column}"
-    if "\n" in text:
-        where = f"line {text.count(chr(10), 0, offset) + 1}, {where}"
-    return ValueError(
-        f"expected {expected} at {where}, found {found}:\n    {line}\n    {' ' * (column - 1)}^"
-    )
-
-
 class _Parser:
     def __init__(self, text: str) -> None:
         self.text = text
@@ -717,7 +694,7 @@ class _Parser:
 
     def fail(self, expected: str, token: _Token | None = None) -> ValueError:
         token = self.token if token is None else token
-        return _error(self.text, token.offset, expected, token.describe())
+        return parse_error(self.text, token.offset, expected, token.describe())
 
     def accept(self, symbol: str) -> bool:
         if self.token.kind == "symbol" and self.token.text == symbol:

@@ -8,11 +8,12 @@ printed (`str`) in the text syntax that `assay.stl.parse` reads back.
 
 from __future__ import annotations
 
-import math
 import numbers
 import re
 from dataclasses import dataclass, field
 from typing import ClassVar, NoReturn
+
+from assay._text import real
 
 __all__ = [
     "Always",
@@ -46,16 +47,6 @@ def format_number(value: float) -> str:
     return text[:-2] if text.endswith(".0") else text
 
 
-def _real(value: object, what: str) -> float:
-    """`value` as a finite float, or a ValueError naming `what`."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"{what} must be a real number, got {value!r} ({type(value).__name__})")
-    number = float(value)
-    if not math.isfinite(number):
-        raise ValueError(f"{what} must be finite, got {value!r}")
-    return number
-
-
 @dataclass(frozen=True)
 class Interval:
     """A time interval [start, end] in the trace's time units; `end=None` runs to the trace's end.
@@ -74,10 +65,10 @@ class Interval:
     end: float | None = None
 
     def __post_init__(self) -> None:
-        start = _real(self.start, "an interval's start")
+        start = real(self.start, "an interval's start")
         if start < 0:
             raise ValueError(f"an interval's start must be >= 0, got {self.start!r}")
-        end = None if self.end is None else _real(self.end, "an interval's end")
+        end = None if self.end is None else real(self.end, "an interval's end")
         if end is not None and end < start:
             raise ValueError(
                 f"an interval's end must be >= its start, got [{self.start!r}, {self.end!r}]"
@@ -199,7 +190,7 @@ class Predicate(Formula):
         _check_name(self.signal)
         if self.op not in OPERATORS:
             raise ValueError(f"a predicate's op must be one of {OPERATORS}, got {self.op!r}")
-        object.__setattr__(self, "threshold", _real(self.threshold, "a predicate's threshold"))
+        object.__setattr__(self, "threshold", real(self.threshold, "a predicate's threshold"))
 
     @property
     def signals(self) -> frozenset[str]:

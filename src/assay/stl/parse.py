@@ -21,6 +21,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
+from assay._text import parse_error
 from assay.stl.formula import (
     KEYWORDS,
     Always,
@@ -69,7 +70,7 @@ def _tokens(text: str) -> list[_Token]:
             continue
         found = _TOKEN.match(text, offset)
         if found is None:
-            raise _error(text, offset, "a name, a number or an operator", f"{text[offset]!r}")
+            raise parse_error(text, offset, "a name, a number or an operator", f"{text[offset]!r}")
         kind = found.lastgroup
         assert kind is not None
         if kind != "space":
@@ -80,19 +81,6 @@ def _tokens(text: str) -> list[_Token]:
         offset = found.end()
     tokens.append(_Token("end", "", len(text)))
     return tokens
-
-
-def _error(text: str, offset: int, expected: str, found: str) -> ValueError:
-    line_start = text.rfind("\n", 0, offset) + 1
-    line_end = text.find("\n", offset)
-    line = text[line_start : None if line_end < 0 else line_end]
-    column = offset - line_start + 1
-    where = f"column {column}"
-    if "\n" in text:
-        where = f"line {text.count(chr(10), 0, offset) + 1}, {where}"
-    return ValueError(
-        f"expected {expected} at {where}, found {found}:\n    {line}\n    {' ' * (column - 1)}^"
-    )
 
 
 class _Parser:
@@ -110,7 +98,7 @@ class _Parser:
         found = _DESCRIBE["end"] if token.kind == "end" else repr(token.text)
         if token.kind in ("number", "name"):
             found = f"{_DESCRIBE[token.kind]} {token.text!r}"
-        return _error(self.text, token.offset, expected, found)
+        return parse_error(self.text, token.offset, expected, found)
 
     def accept(self, *texts: str) -> _Token | None:
         if self.token.kind in ("symbol", "keyword") and self.token.text in texts:
