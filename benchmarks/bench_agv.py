@@ -27,6 +27,7 @@ from assay._sharding import shard_batch
 from assay.cases import agv
 from assay.certify.sampling import block_maxima
 from assay.objective import make_value_and_grad
+from assay.risk import DEFAULT
 from benchmarks._timing import best_of, optimization_rows, seconds
 
 SAMPLES = 512
@@ -38,7 +39,7 @@ def _gradient_figures() -> dict[str, float]:
     flat = problem.flatten(problem.design)
     figures = {}
     for gradient in ("ad", "fd"):
-        function = jax.jit(make_value_and_grad(problem, 0.1, gradient))
+        function = jax.jit(make_value_and_grad(problem, DEFAULT, gradient))
         figures[f"compile_{gradient}"] = seconds(lambda f=function: f.lower(flat, phis).compile())
         figures[gradient] = best_of(lambda f=function: f(flat, phis), repeats=10)
     return figures

@@ -4,6 +4,7 @@ import jax
 
 from assay.cases import load_problem
 from assay.objective import make_value_and_grad
+from assay.risk import DEFAULT
 from benchmarks._timing import best_of, seconds
 
 
@@ -11,8 +12,8 @@ def rows() -> list[tuple[str, float, str]]:
     problem = load_problem("toy")
     phis = problem.sample_exogenous(jax.random.key(0), 512)
     flat = problem.flatten(problem.design)
-    ad = jax.jit(make_value_and_grad(problem, 0.1, "ad"))
-    fd = jax.jit(make_value_and_grad(problem, 0.1, "fd"))
+    ad = jax.jit(make_value_and_grad(problem, DEFAULT, "ad"))
+    fd = jax.jit(make_value_and_grad(problem, DEFAULT, "fd"))
     compile_time = seconds(lambda: ad.lower(flat, phis).compile())
     ad_time = best_of(lambda: ad(flat, phis))
     fd_time = best_of(lambda: fd(flat, phis))

@@ -731,6 +731,89 @@ def _run(label: str, *args: str, done: tuple[str, ...] = ("summary.json",)) -> C
 
 _RUN_FILES = ("summary.json", "certificate-initial.json", "certificate-optimized.json")
 
+TAIL_SAMPLES = 1024
+"""The sample set of the tail-objective tables: a CVaR at 0.99 averages its worst 10.24 runs."""
+
+
+def tail_objectives(
+    name: str,
+    files: tuple[str, ...],
+    case: tuple[str, ...],
+    metric: str,
+    objectives: Mapping[str, str],
+) -> Table:
+    """A table of optimizations of one case under several risks, each certified afresh.
+
+    Each objective's risk also carries the term `0*cvar(0.99, METRIC)` (weight 0: reported,
+    not minimized), so that every row has the CVaR at 0.99 of the certified metric on the
+    sample set and on the held-out set of the same size. Every design (the initial one and each
+    optimum) gets a certificate of 300 blocks of 1,000 runs plus 100 held out.
+    """
+    watched = "cvar(0.99)" if metric == "cost" else f"cvar(0.99, {metric})"
+    certify = ("--blocks", "300", "--holdout", "100")
+    commands = [_run("initial", "certify", *case, *certify, done=("certificate-worst-case.json",))]
+    for label, risk in objectives.items():
+        full = f"{risk} + 0*{watched}" if watched not in risk else risk
+        commands.append(
+            _run(
+                label,
+                *("optimize", *case, "--samples", str(TAIL_SAMPLES), "--risk", full),
+                done=("optimize.json", "design.json"),
+            )
+        )
+        commands.append(
+            _run(
+                f"{label}-certificate",
+                *("certify", *case, "--design", f"{{table}}/{label}/design.json", *certify),
+                done=("certificate-worst-case.json",),
+            )
+        )
+
+    def render(runs: Mapping[str, Path]) -> str:
+        first = runs[next(iter(objectives))] / "optimize.json"
+        initial = _get(_read(first), first, "initial")
+        held = _get(_read(first), first, "held_out", "initial")
+        bound = _read(runs["initial"] / "certificate-worst-case.json").get("bound")
+        rows = [
+            [
+                "initial design",
+                digits(initial["mean"]),
+                digits(initial["variance"]),
+                f"{digits(initial['terms'][watched])} / {digits(held[watched])}",
+                digits(bound),
+                "",
+            ]
+        ]
+        for label, risk in objectives.items():
+            path = runs[label] / "optimize.json"
+            record = _read(path)
+            optimized = _get(record, path, "optimized")
+            held_out = _get(record, path, "held_out", "optimized")
+            certificate = _read(runs[f"{label}-certificate"] / "certificate-worst-case.json")
+            status = _get(record, path, "status")
+            rows.append(
+                [
+                    f"`{risk}`",
+                    digits(optimized["mean"]),
+                    digits(optimized["variance"]),
+                    f"{digits(optimized['terms'][watched])} / {digits(held_out[watched])}",
+                    digits(certificate.get("bound")),
+                    f"{duration(_get(record, path, 'timings', 'optimize'))} ({status})",
+                ]
+            )
+        header = [
+            "objective",
+            "mean cost",
+            "variance",
+            f"CVaR 0.99 of {metric}, in sample / held out",
+            f"97% bound on {metric} (300 blocks)",
+            "optimization",
+        ]
+        return markdown(header, rows)
+
+    return Table(name, files, tuple(commands), render)
+
+
 TABLES: tuple[Table, ...] = (
     Table(
         "agv",
@@ -777,6 +860,28 @@ TABLES: tuple[Table, ...] = (
             ),
         ),
         ablation_renderer("mean squared error", digits, details=True),
+    ),
+    tail_objectives(
+        "tail-manipulation",
+        ("docs/risk.md",),
+        ("manipulation", "--variant", "paper", "--option", "network_key=18"),
+        "cost",
+        {
+            "mean-variance": "mean + 0.1*variance",
+            "cvar-95": "mean + 0.1*variance + 2*cvar(0.95)",
+            "cvar-99": "mean + 0.1*variance + 2*cvar(0.99)",
+        },
+    ),
+    tail_objectives(
+        "tail-agv",
+        ("docs/risk.md",),
+        ("agv",),
+        "max_estimation_error",
+        {
+            "mean-variance": "mean + 0.1*variance",
+            "cvar-cost": "mean + 0.1*variance + 2*cvar(0.95)",
+            "cvar-metric": "mean + 0.1*variance + 10*cvar(0.95, max_estimation_error)",
+        },
     ),
     Table(
         "soundness-battery",

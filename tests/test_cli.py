@@ -57,6 +57,26 @@ def test_optimize_writes_a_run_directory(capsys, tmp_path):
     assert len(history) == summary["iterations"] + 1
 
 
+def test_optimize_with_a_tail_risk_prints_each_term_in_and_out_of_sample(capsys, tmp_path):
+    argv = ["--quiet", "optimize", "toy", "--samples", "64", "--risk", "mean + cvar(0.9, peak)"]
+    status, out, _ = run(capsys, *argv, "--out", str(tmp_path))
+    assert status == 0
+    assert "objective: mean + cvar(0.9, peak)" in out
+    assert "cvar(0.9, peak), held out" in out
+    summary = json.loads((tmp_path / "optimize.json").read_text())
+    assert summary["risk"] == "mean + cvar(0.9, peak)"
+    assert set(summary["held_out"]) == {"initial", "optimized"}
+
+
+def test_a_risk_that_does_not_parse_is_shown_with_a_caret(capsys, tmp_path, no_work):
+    status, _, err = run(
+        capsys, "optimize", "toy", "--risk", "mean + cvar(0.9", "--out", str(tmp_path / "r")
+    )
+    assert status == 2 and "Traceback" not in err
+    assert err.startswith("assay: error: --risk must be a risk of the cost and metrics")
+    assert "column 16" in err and err.rstrip().endswith("^")
+
+
 def test_optimize_a_problem_file_with_an_option(capsys, tmp_path, target_problem):
     path = target_problem()
     for argv, target in [([], 3.0), (["--option", "target = 1.5"], 1.5)]:
@@ -73,7 +93,7 @@ def test_optimize_a_problem_file_with_an_option(capsys, tmp_path, target_problem
     [
         (["optimize", "nowhere"], "unknown case"),
         (["optimize", "missing.py:make"], "does not exist"),
-        (["optimize", "toy", "--samples", "1"], "--samples must be an integer >= 2"),
+        (["optimize", "toy", "--samples", "1"], "--samples must be enough runs for the risk"),
         (["optimize", "toy", "--variant", "paper"], "does not take"),
         (["optimize", "toy", "--option", "speed=2"], "does not take the option(s) ['speed']"),
         (["optimize", "toy", "--option", "network_key"], "--option takes NAME=VALUE"),
@@ -220,7 +240,7 @@ def refused(capsys, argv, message):
         (["--block-size", "0"], "--block-size must be an integer >= 1"),
         (["--holdout", "3"], "--holdout must be 0 (no soundness tests) or an integer >= 5"),
         (["--samples", "0"], "--samples must be an integer >= 1, got 0"),
-        (["--samples", "1"], "--samples must be an integer >= 2 with a variance weight above 0"),
+        (["--samples", "1"], "--samples must be enough runs for the risk mean + 0.1*variance"),
         (["--variance-weight", "-1"], "--variance-weight must be a finite number >= 0"),
         (["--max-iterations", "0"], "--max-iterations must be an integer >= 1"),
         (["--seed", "-1"], "--seed must be an integer in [0, 2**63), got -1"),
@@ -241,7 +261,11 @@ def test_run_and_ablate_refuse_bad_settings_before_any_work(
 @pytest.mark.parametrize(
     ("setting", "message"),
     [
-        ('method = "BFGS"', "method must be one of ['L-BFGS-B', 'SLSQP', 'trust-constr', 'adam']"),
+        (
+            'method = "BFGS"',
+            "method must be one of ['L-BFGS-B', 'SLSQP', 'trust-constr', 'adam', "
+            "'cma-es+L-BFGS-B']",
+        ),
         ('fit = "map"', 'fit must be "mle" (maximum likelihood) or "bayes" (NUTS)'),
         ("content = 1.5", "content must be a number in (0, 1), e.g. 0.97, got 1.5"),
         ("confidence = 0", "confidence must be a number in (0, 1)"),
@@ -281,6 +305,8 @@ def test_run_refuses_a_folder_it_may_not_write(capsys, tmp_path, no_work):
         (["--max-iterations", "0"], "--max-iterations must be an integer >= 1"),
         (["--variance-weight", "nan"], "--variance-weight must be a finite number >= 0"),
         (["--seed", "-3"], "--seed must be an integer in [0, 2**63)"),
+        (["--risk", "cvar(0.99)", "--samples", "64"], "tail holds 0.64 runs"),
+        (["--risk", "mean", "--variance-weight", "0.1"], "give one of the two"),
     ],
 )
 def test_optimize_refuses_bad_settings_before_any_work(capsys, tmp_path, no_work, argv, message):

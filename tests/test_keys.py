@@ -28,6 +28,7 @@ def streams(seed):
         "sensitivity": _keys.sensitivity_key(seed),
         "fit": _keys.fit_key(seed),
         "figures": _keys.figures_key(seed),
+        "screening": _keys.screening_key(seed),
     }
     named.update({f"coverage {i}": _keys.coverage_key(seed, i) for i in range(len(PARENTS))})
     return named

@@ -33,13 +33,14 @@ def test_run_writes_everything_a_user_reads(toy_run):
         assert (out / name).is_file(), name
     saved = json.loads((out / "summary.json").read_text())
     for label in ("initial", "optimized"):
-        assert set(saved[label]) == {"mean", "variance", "bound"}
+        assert set(saved[label]) == {"mean", "variance", "terms", "bound"}
     assert set(saved["timings"]) == {"compile", "optimize", "certify"}
     assert saved["improvement"] == pytest.approx(
         saved["initial"]["bound"] / saved["optimized"]["bound"]
     )
     assert saved["optimized"]["mean"] < saved["initial"]["mean"]
     assert summary["metric"] == "cost"
+    assert saved["candidates"] == [] and saved["risk"] == "mean + 0.1*variance"
 
 
 def test_config_round_trips_and_reproduces_a_run(toy_run, tmp_path):
@@ -329,7 +330,10 @@ def no_optimization(monkeypatch):
         (dict(blocks=-5), "blocks must be an integer >= 10 (a GEV fit needs at least 10 block"),
         (dict(block_size=0), "block_size must be an integer >= 1"),
         (dict(holdout=4), "holdout must be 0 (no soundness tests) or an integer >= 5, got 4"),
-        (dict(samples=1), "samples must be an integer >= 2 with a variance weight above 0"),
+        (dict(samples=1), "samples must be enough runs for the risk mean + 0.1*variance, got 1"),
+        (dict(samples=50, risk="mean + cvar(0.99)"), "samples must be enough runs for the risk"),
+        (dict(risk="mean + cvar(0.9", samples=512), "risk must be a risk of the cost"),
+        (dict(risk="mean", variance_weight=0.1), "risk must be left out where variance_weight"),
         (dict(content=0.0), "content must be a number in (0, 1), e.g. 0.97, got 0.0"),
         (dict(confidence=True), "confidence must be a number in (0, 1)"),
         (dict(method="BFGS"), "method must be one of ['L-BFGS-B', 'SLSQP', 'trust-constr'"),
@@ -414,3 +418,48 @@ def test_a_setting_error_survives_pickling():
         3,
         "blocks must be an integer >= 10, got 3 (why)",
     )
+
+
+def test_a_run_minimizes_the_risk_it_is_given_and_reports_each_term(tmp_path):
+    risk = "mean + 0.1*variance + cvar(0.9, peak)"
+    config = RunConfig(**SMALL, risk=risk)
+    summary = run(config, tmp_path)
+    assert summary["risk"] == risk
+    for label in ("initial", "optimized"):
+        assert list(summary[label]["terms"]) == ["mean", "variance", "cvar(0.9, peak)"]
+        assert set(summary["held_out"][label]) == {"objective", *summary[label]["terms"]}
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["optimized"]["terms"] == summary["optimized"]["terms"]
+    text = (tmp_path / "config.toml").read_text()
+    assert '[risk]\nmean = 1.0\nvariance = 0.1\n"cvar(0.9, peak)" = 1.0\n' in text
+    assert RunConfig.from_toml(tmp_path) == config
+    assert (tmp_path / "history.csv").read_text().splitlines()[0].endswith('"cvar(0.9, peak)"')
+    record = json.loads((tmp_path / "optimize.json").read_text())
+    assert record["risk"] == risk and record["settings"]["risk"] == risk
+    page = (tmp_path / "report.html").read_text()
+    assert "cvar(0.9, peak)" in page and "held out" in page
+
+
+def test_a_risk_table_in_a_run_toml(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text('case = "toy"\n[risk]\nmean = 1\n"cvar(0.95)" = 2.0\n')
+    assert RunConfig.from_toml(path).risk == "mean + 2*cvar(0.95)"
+    path.write_text('case = "toy"\n[risk]\nmean = 1\n"cvar(1.5)" = 2.0\n')
+    with pytest.raises(ValueError, match=r"run\.toml: \[risk\] 'cvar\(1\.5\)'"):
+        RunConfig.from_toml(path)
+    path.write_text('case = "toy"\nrisk = "mean + cvar(0.9, speed)"\n')
+    with pytest.raises(ValueError, match="reads the metric 'speed'"):
+        RunConfig.from_toml(path).validate()
+
+
+def test_cli_risk_replaces_the_variance_weight_of_a_config(toy_run, tmp_path, capsys):
+    out, _ = toy_run
+    argv = ["--quiet", "ablate", "--config", str(out), "--risk", "mean + cvar(0.9)"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "ablation.json").read_text())["rows"]
+    assert [row["risk"] for row in rows] == ["mean + cvar(0.9)"] * 2 + ["mean + 0*variance"]
+    assert main(["run", "--config", str(out), "--risk", "mean +", "--out", str(tmp_path)]) == 2
+    assert "column 7" in capsys.readouterr().err
+    both = ["run", "toy", "--risk", "mean", "--variance-weight", "0.2", "--out", str(tmp_path)]
+    assert main(both) == 2
+    assert "give one of the two" in capsys.readouterr().err

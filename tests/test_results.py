@@ -342,3 +342,38 @@ def test_a_file_that_lacks_a_field_is_named(tmp_path):
     atomic_write_json(tmp_path / "summary.json", {"initial": {}})
     with pytest.raises(ResultsError, match=r"summary\.json has no optimized"):
         results.render_agv({"paper": tmp_path, "corrected": tmp_path})
+
+
+def test_a_tail_objectives_table_shows_each_tail_in_sample_and_held_out(tmp_path):
+    table = results.tail_objectives(
+        "tail-toy",
+        ("docs/risk.md",),
+        ("toy",),
+        "peak",
+        {"plain": "mean", "tail": "mean + cvar(0.9)"},
+    )
+    argv = {command.label: command.argv("tail-toy") for command in table.commands}
+    assert argv["plain"][argv["plain"].index("--risk") + 1] == "mean + 0*cvar(0.99, peak)"
+    assert argv["tail-certificate"][argv["tail-certificate"].index("--design") + 1] == (
+        "runs/results/tail-toy/tail/design.json"
+    )
+    runs = {label: tmp_path / label for label in argv}
+    watched = "cvar(0.99, peak)"
+    for index, label in enumerate(("plain", "tail")):
+        atomic_write_json(
+            runs[label] / "optimize.json",
+            {
+                "status": "converged",
+                "initial": {"mean": 2.0, "variance": 1.0, "terms": {watched: 5.0}},
+                "optimized": {"mean": 1.0 + index, "variance": 0.5, "terms": {watched: 3.0}},
+                "held_out": {"initial": {watched: 5.5}, "optimized": {watched: 4.0 - index}},
+                "timings": {"optimize": 12.0},
+            },
+        )
+    for label, bound in (("initial", 9.0), ("plain-certificate", 7.0), ("tail-certificate", 6.0)):
+        atomic_write_json(runs[label] / "certificate-worst-case.json", {"bound": bound})
+    lines = table.render(runs).splitlines()
+    assert lines[0].startswith("| objective | mean cost | variance | CVaR 0.99 of peak")
+    assert lines[2] == "| initial design | 2.00 | 1.00 | 5.00 / 5.50 | 9.00 | |"
+    assert lines[3] == "| `mean` | 1.00 | 0.500 | 3.00 / 4.00 | 7.00 | 12.0 s (converged) |"
+    assert lines[4].startswith("| `mean + cvar(0.9)` | 2.00 | 0.500 | 3.00 / 3.00 | 6.00 |")

@@ -395,9 +395,18 @@ def test_every_public_function_and_class_has_an_example():
 # --- the user page --------------------------------------------------------------------------
 
 
-def test_the_docs_example_prints_what_the_page_says(capsys):
+def _examples():
+    """Each python block of docs/risk.md with the output block that follows it."""
     text = DOC.read_text(encoding="utf-8")
-    code, after = re.search(r"```python\n(.*?)```(.*)", text, re.S).groups()
-    printed = re.search(r"^```\n(.*?)^```", after, re.S | re.M).group(1)
+    return re.findall(r"```python\n(.*?)```\s*```\n(.*?)^```", text, re.S | re.M)
+
+
+def test_the_page_has_its_examples():
+    assert len(_examples()) == 2
+
+
+@pytest.mark.parametrize("index", range(2))
+def test_the_docs_examples_print_what_the_page_says(capsys, index):
+    code, printed = _examples()[index]
     exec(compile(code, str(DOC), "exec"), {"__name__": "docs"})
     assert capsys.readouterr().out == printed

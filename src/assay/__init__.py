@@ -23,6 +23,7 @@ from assay.certify import (
     slope_maxima,
 )
 from assay.optimize import (
+    CMAES,
     LBFGSB,
     SLSQP,
     Adam,
@@ -38,6 +39,7 @@ from assay.problem import DesignProblem
 __version__ = "0.1.0"
 
 __all__ = [
+    "CMAES",
     "LBFGSB",
     "MLE",
     "SLSQP",

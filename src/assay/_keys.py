@@ -1,13 +1,15 @@
 """The random streams of a run, all in one place: each stage draws from its own key.
 
 A run with seed `s` starts from `jax.random.key(s)` and folds in one stage constant per stage
-(`OPTIMIZE`, `CERTIFY`, `FIT`, `FIGURES`, `SENSITIVITY`). A certificate then folds in the block
-index: block `b` of the worst-case certificate draws from `fold_in(certification_key(s), b)`.
-Every stage key is one fold away from the seed's key and every block key two, so a stage key
-could equal a block key only by a collision of the hash (the tests check blocks 0..10,000):
-the fit's key is not block 1's, as it was when the command line folded 1 into the certificate's
-own key. `assay certify` and `assay sensitivity` with `--seed s` draw the blocks, and fit with
-the key, that `assay run` with seed `s` uses.
+(`OPTIMIZE`, `CERTIFY`, `FIT`, `FIGURES`, `SENSITIVITY`, `SCREEN`). A certificate then folds
+in the block index: block `b` of the worst-case certificate draws from
+`fold_in(certification_key(s), b)`. Every stage key is one fold away from the seed's key and
+every block key two, so a stage key could equal a block key only by a collision of the hash
+(the tests check blocks 0..10,000): the fit's key is not block 1's, as it was when the command
+line folded 1 into the certificate's own key. `assay certify` and `assay sensitivity` with
+`--seed s` draw the blocks, and fit with the key, that `assay run` with seed `s` uses.
+`assay run --candidates` screens its candidates on `screening_key(s)`, apart from the
+certificates' draws.
 
 `assay run`, `assay optimize`, `assay sweep` and `assay ablate` optimize with the same key for
 the same seed, so their optimizations of one problem start from the same sample set.
@@ -25,7 +27,7 @@ from typing import Any
 import jax
 import numpy as np
 
-OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY = 0, 1, 2, 3, 4, 5
+OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY, SCREEN = 0, 1, 2, 3, 4, 5, 6
 """The stage constants folded into a seed's key."""
 
 SEED_LIMIT = 2**63
@@ -73,6 +75,22 @@ def certification_key(seed: int) -> jax.Array:
         ()
     """
     return _stage(seed, CERTIFY)
+
+
+def screening_key(seed: int) -> jax.Array:
+    """The key of a run's screening certificates (`assay run --candidates`).
+
+    Apart from `certification_key`, so that the optimized design's certificate is computed on
+    draws that did not choose it among the candidates (`assay.candidates`).
+
+    Example:
+        >>> bool(jnp.all(
+        ...     jax.random.key_data(screening_key(0))
+        ...     != jax.random.key_data(certification_key(0))
+        ... ))
+        True
+    """
+    return _stage(seed, SCREEN)
 
 
 def sensitivity_key(seed: int) -> jax.Array:

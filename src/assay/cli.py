@@ -162,7 +162,7 @@ def command_cases(args: argparse.Namespace) -> int:
 
 def _optimize_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The optimizer's settings of `optimize` and `sweep`, by `RunConfig` field name."""
-    names = ("samples", "variance_weight", "method", "gradient", "max_iterations")
+    names = ("samples", "variance_weight", "risk", "method", "gradient", "max_iterations", "starts")
     return {name: getattr(args, name) for name in names}
 
 
@@ -174,29 +174,22 @@ def command_optimize(args: argparse.Namespace) -> int:
 
     check_settings(**_optimize_settings(args), seed=args.seed)
     problem = _load(args)
-    check_settings(problem, method=args.method)
+    check_settings(problem, method=args.method, risk=args.risk)
     out = check_output(args.out)
     result = optimize(
         problem,
         key=optimization_key(args.seed),
         samples=args.samples,
+        risk=args.risk,
         variance_weight=args.variance_weight,
         method=args.method,
         gradient=args.gradient,
         max_iterations=args.max_iterations,
+        starts=args.starts,
         checkpoint=out / "optimize-checkpoint.npz",
     )
     write_optimization(out, problem, result, args.case, _problem_options(args))
-    print(
-        table(
-            [
-                ("objective", result.initial_objective, result.objective),
-                ("mean cost", result.initial_mean, result.mean),
-                ("variance", result.initial_variance, result.variance),
-            ],
-            ("", "initial", "optimized"),
-        )
-    )
+    print(table(_objective_rows(result), ("", "initial", "optimized")))
     print(
         f"{result.status} after {result.iterations} iterations ({result.evaluations} evaluations) "
         f"in {result.run_time:.2f} s, {result.compile_time:.2f} s of it compiling"
@@ -207,6 +200,23 @@ def command_optimize(args: argparse.Namespace) -> int:
     _print_design(problem, problem.design, result.design, out)
     print(f"wrote {out}/design.json, history.csv, optimize.json")
     return 0
+
+
+def _objective_rows(result: Any) -> list[tuple[Any, ...]]:
+    """The objective, the cost's mean and variance and each other risk term, initial and
+    optimized; for a risk with a tail, the objective and each term on the held-out set too."""
+    rows: list[tuple[Any, ...]] = [
+        (f"objective: {result.risk}", result.initial_objective, result.objective),
+        ("mean cost", result.initial_mean, result.mean),
+        ("variance", result.initial_variance, result.variance),
+    ]
+    for name, value in result.terms.items():
+        if name not in ("mean", "variance"):
+            rows.append((name, result.initial_terms[name], value))
+    if result.held_out is not None:
+        initial, optimized = result.held_out["initial"], result.held_out["optimized"]
+        rows.extend((f"{name}, held out", initial[name], optimized[name]) for name in optimized)
+    return rows
 
 
 _DESIGN_ROWS_SHOWN = 20
@@ -230,10 +240,13 @@ def _print_design(problem: Any, initial: Any, optimized: Any, out: Path) -> None
 _RUN_SETTINGS = (
     "samples",
     "variance_weight",
+    "risk",
     "method",
     "gradient",
     "seed",
     "max_iterations",
+    "starts",
+    "candidates",
     "metric",
     "blocks",
     "block_size",
@@ -256,6 +269,11 @@ def _run_config(args: argparse.Namespace):
 
     given = {name: getattr(args, name) for name in _RUN_SETTINGS}
     given = {name: value for name, value in given.items() if value is not None}
+    # --risk and --variance-weight each replace the objective of --config (both: an error).
+    if "risk" in given:
+        given.setdefault("variance_weight", None)
+    elif "variance_weight" in given:
+        given["risk"] = None
     if args.config:
         if args.case is not None:
             raise UsageError("give a case or --config, not both (the file names its case)")
@@ -305,6 +323,8 @@ def command_run(args: argparse.Namespace) -> int:
     )
     if summary["improvement"] is not None:
         print(f"improvement (initial bound / optimized bound): {summary['improvement']:.2f}x")
+    if summary.get("candidates"):
+        _print_candidates(summary["candidates"], metric)
     timings = summary["timings"]
     print(
         f"times: compile {timings['compile']:.1f} s, optimize {timings['optimize']:.1f} s "
@@ -314,6 +334,25 @@ def command_run(args: argparse.Namespace) -> int:
     print(summary["statements"]["optimized"])
     print(f"wrote {out}/")
     return 0
+
+
+def _print_candidates(candidates: list[dict[str, Any]], metric: str) -> None:
+    """The screened candidates of a run, best objective first, the winner marked."""
+    first = candidates[0]
+    screen = f"screened bound ({first['blocks']} blocks of {first['block_size']})"
+    rows = [
+        (
+            candidate["start"],
+            candidate["objective"],
+            candidate["mean"],
+            candidate["variance"],
+            candidate["bound"],
+            "winner" if candidate["winner"] else "",
+        )
+        for candidate in candidates
+    ]
+    print(f"candidates, by the stated bound on {metric} of a screening certificate each:")
+    print(table(rows, ("start", "objective", "mean cost", "variance", screen, "")))
 
 
 def command_ablate(args: argparse.Namespace) -> int:
@@ -691,10 +730,12 @@ def command_sweep(args: argparse.Namespace) -> int:
             executor=executor,
             store=args.out,
             samples=args.samples,
+            risk=args.risk,
             variance_weight=args.variance_weight,
             method=args.method,
             gradient=args.gradient,
             max_iterations=args.max_iterations,
+            starts=args.starts,
         )
     except KeyboardInterrupt:
         return _interrupted(args.out, "seeds")
@@ -755,7 +796,14 @@ def _add_optimize_options(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--samples", type=int, default=512, help="sample set size N (512)")
     parser.add_argument(
-        "--variance-weight", type=float, default=0.1, help="weight λ of the variance (0.1)"
+        "--variance-weight",
+        type=float,
+        help="weight λ of the variance: the risk mean + λ*variance (0.1 where --risk is left out)",
+    )
+    parser.add_argument(
+        "--risk",
+        help='what to minimize over the sample set, e.g. "mean + 0.1*variance + '
+        '2*cvar(0.99, max_estimation_error)" (default "mean + 0.1*variance"; docs/risk.md)',
     )
     parser.add_argument(
         "--method",
@@ -775,6 +823,13 @@ def _add_optimize_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--max-iterations", type=int, default=100, help="the optimizer's iteration limit (100)"
+    )
+    parser.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        help="optimize from the design and STARTS - 1 others (Latin hypercube in the bounds) on "
+        "the same sample set, together; the best by objective wins (1)",
     )
 
 
@@ -849,6 +904,16 @@ def build_parser() -> argparse.ArgumentParser:
         _add_problem_options(sub)
         sub.add_argument("--config", help="a run.toml, or a run directory to reproduce")
         _add_optimize_options(sub)
+        if name == "run":  # an ablation certifies nothing, so it has no candidates to screen
+            sub.add_argument(
+                "--candidates",
+                type=int,
+                default=1,
+                metavar="M",
+                help="screen the M best distinct optima of the starts with a certificate of 200 "
+                "blocks each (fewer with fewer --blocks) and keep the lowest bound, then "
+                "certify it in full; M <= --starts (1: the best by objective)",
+            )
         _add_sampling_options(sub)
         sub.add_argument("--fit", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
         sub.add_argument("--metric", help=_METRIC_HELP)

@@ -1,30 +1,62 @@
-"""Batched simulation and the variance-regularized objective, with AD and FD gradients."""
+"""Batched simulation and the risk the optimizer minimizes, with AD and FD gradients."""
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from assay._types import Design, Exogenous
+from assay._types import Design, Exogenous, Scalar, Vector
 from assay.problem import DesignProblem, variance_regularized
+from assay.risk import Risk
 
-__all__ = ["objective_terms"]
+__all__ = ["ObjectiveTerms", "objective_terms"]
+
+
+class ObjectiveTerms(NamedTuple):
+    """What an objective evaluation is made of, beside its value (a pytree: it leaves `jit`).
+
+    Attributes:
+        mean: the mean cost of the batch.
+        variance: the unbiased variance of the cost (0 for one run).
+        terms: each term of the risk unweighted, in the order of `Risk.terms`.
+        values: the per-run values of every metric the objective read, the cost included.
+    """
+
+    mean: Scalar
+    variance: Scalar
+    terms: Vector
+    values: dict[str, Vector]
 
 
 def objective_terms(
     problem: DesignProblem,
     design: Design,
     phis: Exogenous,
-    variance_weight: float,
+    risk: Risk,
     chunk_size: int | None = None,
-) -> tuple[jax.Array, tuple[jax.Array, jax.Array, jax.Array]]:
-    """The objective with what it is made of: `(objective, (mean, variance, costs))`.
+) -> tuple[Scalar, ObjectiveTerms]:
+    """The risk of the batch with what it is made of: `(objective, ObjectiveTerms)`.
 
-    The costs of the batch, regularized by `assay.problem.variance_regularized` (eq. 2).
+    Each run is simulated once for all the metrics the risk reads and the cost, whose mean and
+    variance every evaluation reports whatever the risk (`assay.problem.variance_regularized`).
+
+    Example:
+        >>> from assay.risk import cvar, mean
+        >>> phis = toy_problem.sample_exogenous(jax.random.key(0), 100)
+        >>> value, parts = objective_terms(
+        ...     toy_problem, jnp.array([1.0]), phis, mean() + cvar(0.9)
+        ... )
+        >>> parts.terms.shape, bool(value > parts.mean)
+        ((2,), True)
     """
-    costs = problem.evaluate(design, phis, "cost", chunk_size)
-    value, (mean, variance) = variance_regularized(costs, variance_weight)
-    return value, (mean, variance, costs)
+    names = tuple(sorted({"cost", *risk.metrics}))
+    values = problem.evaluate_metrics(design, phis, names, chunk_size)
+    value, parts = risk.evaluate(values)
+    _, (mean, variance) = variance_regularized(values["cost"], 0.0)
+    terms = jnp.stack([jnp.asarray(parts[str(term)]) for _, term in risk.terms])
+    return value, ObjectiveTerms(mean, variance, terms, values)
 
 
 GRADIENTS = ("ad", "fd")
@@ -43,11 +75,11 @@ def finite_difference_steps(flat: jax.Array) -> jax.Array:
 
 def make_value_and_grad(
     problem: DesignProblem,
-    variance_weight: float,
+    risk: Risk,
     gradient: str = "ad",
     chunk_size: int | None = None,
 ):
-    """A function `(flat_design, phis) -> (objective, gradient, (mean, variance, costs))`.
+    """A function `(flat_design, phis) -> (objective, gradient, ObjectiveTerms)` for `risk`.
 
     `gradient="ad"` differentiates the objective exactly with `jax.value_and_grad`;
     `gradient="fd"` takes central (3-point) finite differences of the same objective with the
@@ -59,7 +91,7 @@ def make_value_and_grad(
         raise ValueError(f"gradient must be one of {GRADIENTS}, got {gradient!r}")
 
     def terms(flat: jax.Array, phis: Exogenous):
-        return objective_terms(problem, problem.unflatten(flat), phis, variance_weight, chunk_size)
+        return objective_terms(problem, problem.unflatten(flat), phis, risk, chunk_size)
 
     if gradient == "ad":
 

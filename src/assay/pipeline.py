@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 import tomllib
 from collections.abc import Callable, Mapping
@@ -30,13 +31,22 @@ import numpy as np
 from assay import _keys
 from assay._io import atomic_write_bytes, atomic_write_json
 from assay._precision import check_precision
+from assay.candidates import SCREEN_BLOCKS, lowest_bound, screen_candidates, winning_result
 from assay.cases import SensitivityStudy, certified_metric, load_case, load_problem
 from assay.certify.certificate import Certificate, certify, sensitivity
 from assay.certify.fit_methods import FIT_METHODS
 from assay.objective import GRADIENTS
-from assay.optimize import CONSTRAINED_METHODS, METHODS, Status, optimize
+from assay.optimize import (
+    CONSTRAINED_METHODS,
+    METHODS,
+    OptimizeResult,
+    Status,
+    held_out_figures,
+    optimize,
+)
 from assay.problem import DesignProblem
 from assay.report.html import write_report
+from assay.risk import Risk, from_variance_weight, parse_risk
 from assay.runs import now, versions, write_optimization
 from assay.stl import Requirement
 
@@ -74,6 +84,8 @@ class SettingError(ValueError):
     def named(self, name: str) -> str:
         """The message, with the setting called `name`."""
         text = f"{name} must be {self.allowed}, got {self.given!r}"
+        if "\n" in self.reason:  # a parse error with its caret: on lines of its own
+            return f"{text}:\n{self.reason}"
         return f"{text} ({self.reason})" if self.reason else text
 
 
@@ -115,7 +127,14 @@ _SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
         "a table of the case's factory options with numbers, booleans or text as values",
     ),
     "samples": (_integer(1), "an integer >= 1"),
-    "variance_weight": (lambda v: _number(v) and v >= 0, "a finite number >= 0"),
+    "variance_weight": (
+        lambda v: v is None or (_number(v) and v >= 0),
+        "a finite number >= 0 (the risk mean + variance_weight * variance)",
+    ),
+    "risk": (
+        lambda v: v is None or isinstance(v, str),
+        'a risk of the cost and metrics, e.g. "mean + 0.1*variance + 2*cvar(0.99)" (docs/risk.md)',
+    ),
     "method": (lambda v: v in METHODS, f"one of {list(METHODS)}"),
     "gradient": (
         lambda v: v in GRADIENTS,
@@ -123,6 +142,12 @@ _SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
     "seed": (lambda v: _integer(0)(v) and v < _keys.SEED_LIMIT, "an integer in [0, 2**63)"),
     "max_iterations": (_integer(1), "an integer >= 1"),
+    "starts": (_integer(1), "an integer >= 1 (1: the case's design alone)"),
+    "candidates": (
+        _integer(1),
+        "an integer >= 1 (1: the best start by objective; M: the best of M screened by their "
+        "certificates)",
+    ),
     "metric": (
         lambda v: v is None or _name(v),
         "a metric name (left out: the case's own choice, else cost)",
@@ -184,16 +209,41 @@ def check_settings(problem: DesignProblem | None = None, /, **settings: Any) -> 
         allows, allowed = _SETTINGS[name]
         if not allows(value):
             raise SettingError(name, value, allowed)
-    samples, weight = settings.get("samples"), settings.get("variance_weight", 0)
-    if samples is not None and samples < 2 and weight > 0:
+    risk = _setting_risk(settings.get("risk"))
+    if risk is not None and settings.get("variance_weight") is not None:
         raise SettingError(
-            "samples",
-            samples,
-            "an integer >= 2 with a variance weight above 0",
-            "an unbiased variance needs two samples",
+            "risk",
+            settings["risk"],
+            "left out where variance_weight is given",
+            f"variance_weight = {settings['variance_weight']!r} is the risk mean + "
+            f"{settings['variance_weight']!r}*variance; give one of the two",
         )
+    candidates, starts = settings.get("candidates"), settings.get("starts")
+    if candidates is not None and starts is not None and candidates > starts:
+        raise SettingError(
+            "candidates",
+            candidates,
+            f"at most starts = {starts}",
+            "each candidate is the optimum of a start; raise starts (--starts) to screen more",
+        )
+    samples = settings.get("samples")
+    if risk is None and "variance_weight" in settings:
+        weight = settings["variance_weight"]
+        risk = from_variance_weight(0.1 if weight is None else weight)
+    if samples is not None and risk is not None:
+        try:
+            risk.check_samples(samples)
+        except ValueError as error:
+            raise SettingError(
+                "samples", samples, f"enough runs for the risk {risk}", str(error)
+            ) from None
     if problem is None:
         return
+    if risk is not None:
+        try:
+            risk.check(problem)
+        except ValueError as error:
+            raise SettingError("risk", settings["risk"], _SETTINGS["risk"][1], str(error)) from None
     metric = settings.get("metric")
     if metric is not None and metric not in problem.metric_functions:
         raise SettingError(
@@ -207,6 +257,16 @@ def check_settings(problem: DesignProblem | None = None, /, **settings: Any) -> 
             f"one of {list(CONSTRAINED_METHODS)}",
             f"{problem.name} has constraints, which only these honour",
         )
+
+
+def _setting_risk(text: str | None) -> Risk | None:
+    """The risk of the `risk` setting, or a SettingError with the parse error's position."""
+    if text is None:
+        return None
+    try:
+        return parse_risk(text)
+    except ValueError as error:
+        raise SettingError("risk", text, _SETTINGS["risk"][1], str(error)) from None
 
 
 def check_output(path: str | Path, kind: str = "folder", setting: str = "out") -> Path:
@@ -257,11 +317,24 @@ class RunConfig:
         case: a built-in case name or `path/to/file.py:factory`.
         options: keyword options for the case's factory (e.g. `{"variant": "paper"}`).
         samples: the optimization's sample set size N.
-        variance_weight: λ.
+        variance_weight: λ, the shorthand for the risk mean + λ * variance (None: 0.1 where
+            `risk` is None too).
+        risk: what the optimizer minimizes, in the text of `assay.risk.parse_risk`
+            (`"mean + 0.1*variance + 2*cvar(0.99, max_estimation_error)"`); a run.toml gives
+            it as this text or as a `[risk]` table of terms and weights. Give `risk` or
+            `variance_weight`, not both.
         method: the optimization method.
         gradient: "ad" or "fd".
         seed: the seed every stage's key derives from.
         max_iterations: the optimizer's iteration limit.
+        starts: optimize from the case's design and `starts - 1` others on the same sample set
+            (`assay.optimize(starts=...)`); the best by objective is the optimized design.
+        candidates: with `candidates = M > 1` (at most `starts`), the M best distinct optima by
+            objective are each certified with a screening certificate of
+            `assay.candidates.SCREEN_BLOCKS` blocks (fewer where `blocks` is smaller), no
+            held-out blocks and draws of their own; the lowest screened bound is the optimized
+            design, which the run then certifies in full (`assay.candidates`). 1: the best by
+            objective, unscreened.
         metric: the metric to certify (None: the case's `certify_metric`, else "cost"; see
             `assay.cases.certified_metric`).
         blocks: block maxima to fit.
@@ -281,11 +354,14 @@ class RunConfig:
     case: str = "agv"
     options: dict[str, Any] = dataclasses.field(default_factory=dict)
     samples: int = 512
-    variance_weight: float = 0.1
+    variance_weight: float | None = None
+    risk: str | None = None
     method: str = "L-BFGS-B"
     gradient: str = "ad"
     seed: int = 0
     max_iterations: int = 100
+    starts: int = 1
+    candidates: int = 1
     metric: str | None = None
     blocks: int = 1000
     block_size: int = 1000
@@ -325,7 +401,7 @@ class RunConfig:
             metric must be a metric of toy: ['cost', 'peak'], got 'speed'
         """
         problem = self.problem()
-        check_settings(problem, metric=self.metric, method=self.method)
+        check_settings(problem, metric=self.metric, method=self.method, risk=self.risk)
         certified_metric(self.case, self._metric_asked(), problem)
         check_precision(self.precision, problem.design)
         if out is not None:
@@ -337,12 +413,19 @@ class RunConfig:
         lines = []
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if field.name == "options" or value is None:
+            if field.name in ("options", "risk") or value is None:
                 continue
             lines.append(f"{field.name} = {_toml_value(value)}")
         lines.append("")
         lines.append("[options]")
         lines.extend(f"{name} = {_toml_value(value)}" for name, value in self.options.items())
+        if self.risk is not None:
+            lines.append("")
+            lines.append("[risk]")
+            lines.extend(
+                f"{_toml_key(term)} = {_toml_value(weight)}"
+                for term, weight in parse_risk(self.risk).to_table().items()
+            )
         return "\n".join(lines) + "\n"
 
     @classmethod
@@ -361,10 +444,29 @@ class RunConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"{path}: unknown setting(s) {unknown}; known: {sorted(known)}")
+        if isinstance(data.get("risk"), Mapping):
+            try:
+                data["risk"] = str(Risk.from_table(data["risk"]))
+            except ValueError as error:
+                raise ValueError(f"{path}: {error}") from None
         try:
             return cls(**data)
         except SettingError as error:
             raise ValueError(f"{path}: {error}") from None
+
+    def objective_risk(self) -> Risk:
+        """The risk the optimizer minimizes: `risk`, else mean + `variance_weight` * variance
+        (0.1 where both are None).
+
+        Example:
+            >>> print(RunConfig(case="toy", risk="mean + cvar(0.9)").objective_risk())
+            mean + cvar(0.9)
+            >>> print(RunConfig(case="toy").objective_risk())
+            mean + 0.1*variance
+        """
+        if self.risk is not None:
+            return parse_risk(self.risk)
+        return from_variance_weight(0.1 if self.variance_weight is None else self.variance_weight)
 
     def problem(self) -> DesignProblem:
         """The design problem this configuration names (with its `spec`'s requirement)."""
@@ -395,6 +497,11 @@ class RunConfig:
         return load_case(self.case).sensitivity
 
 
+def _toml_key(key: str) -> str:
+    """A TOML key: bare where TOML allows it (`mean`), else quoted (`"cvar(0.99)"`)."""
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_value(key)
+
+
 def _toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -419,6 +526,14 @@ def run(
     stage saves as it goes (the optimizer's checkpoint, the block maxima), so running again with
     the same directory resumes an interrupted run.
 
+    With `config.candidates = M > 1`, the M best distinct optima of the starts are screened
+    first (`assay.candidates`: `maxima-candidate-K.npz` and `certificate-candidate-K.json` for
+    start K, on the seed's screening key), and the one of lowest screened bound is the
+    optimized design: design.json, optimize.json, the figures and the full certificate are
+    its. summary.json's `candidates` lists them (start, flat design, objective, mean,
+    variance, terms, status, screen size, bound, statement, `winner`); it is empty with
+    `candidates = 1`.
+
     `executor` (an `assay.executors` executor, None: this process) is where the
     certification's blocks are simulated; the numbers do not depend on it.
 
@@ -427,7 +542,8 @@ def run(
 
     Returns:
         The summary: `initial` and `optimized` (mean, variance, bound), `improvement` (initial
-        bound / optimized bound) and `timings` (compile, optimize, certify, in seconds).
+        bound / optimized bound), `candidates` and `timings` (compile, optimize, certify, in
+        seconds; certify includes the screening).
     """
     out = Path(out)
     problem = config.validate(out)
@@ -440,15 +556,13 @@ def run(
         problem,
         key=_keys.optimization_key(config.seed),
         samples=config.samples,
-        variance_weight=config.variance_weight,
+        risk=config.objective_risk(),
         method=config.method,
         gradient=config.gradient,
         max_iterations=config.max_iterations,
+        starts=config.starts,
         checkpoint=out / "optimize-checkpoint.npz",
     )
-    write_optimization(out, problem, result, config.case, config.options)
-    if result.status is Status.INTERRUPTED:
-        raise KeyboardInterrupt
 
     started = time.perf_counter()
     # What every certificate of the run shares: sizes, fit, precision and where blocks run.
@@ -465,6 +579,12 @@ def run(
         executor=executor,
         problem_spec=config.problem_spec(),
     )
+    candidates: list[dict[str, Any]] = []
+    if config.candidates > 1 and result.status is not Status.INTERRUPTED:
+        result, candidates = _choose_by_certificate(config, problem, result, out, progress, common)
+    write_optimization(out, problem, result, config.case, config.options)
+    if result.status is Status.INTERRUPTED:
+        raise KeyboardInterrupt
     certificates = {}
     for label, design in [("initial", problem.design), ("optimized", result.design)]:
         logger.info("certifying the %s design: %s", label, metric)
@@ -496,12 +616,58 @@ def run(
 
     summary = _summary(config, result, certificates, metric, certify_time)
     summary["design_names"] = list(problem.entry_names)
+    summary["candidates"] = candidates
     atomic_write_json(out / "summary.json", summary)
     designs = {"initial": problem.design, "optimized": result.design}
     write_worst_runs(config, problem, {**designs, "sensitivity": result.design}, out)
     write_figures(config, problem, {"initial": problem.design, "optimized": result.design}, out)
     write_report(out)
     return summary
+
+
+def _choose_by_certificate(
+    config: RunConfig,
+    problem: DesignProblem,
+    result: OptimizeResult,
+    out: Path,
+    progress: Callable[[str, int, int], None] | None,
+    common: dict[str, Any],
+) -> tuple[OptimizeResult, list[dict[str, Any]]]:
+    """The optimization's result with the optimum of lowest screened bound among the
+    `config.candidates` best distinct ones as its design (`assay.candidates`), and the
+    candidates as summary.json lists them."""
+    screened = screen_candidates(
+        problem,
+        result,
+        config.candidates,
+        key=_keys.screening_key(config.seed),
+        folder=out,
+        progress=progress,
+        **{**common, "blocks": min(SCREEN_BLOCKS, config.blocks), "holdout": 0},
+    )
+    winner = screened[lowest_bound([candidate.bound for candidate in screened])]
+    logger.info(
+        "start %d has the lowest screened bound of %d candidates: %s",
+        winner.start,
+        len(screened),
+        winner.bound,
+    )
+    held_out = result.held_out
+    flat = np.asarray(problem.flatten(winner.result.design), dtype=np.float64)
+    best = np.asarray(problem.flatten(result.design), dtype=np.float64)
+    if held_out is not None and not np.array_equal(flat, best):
+        # The held-out figures are the best-by-objective optimum's: measure the winner's.
+        measured = held_out_figures(
+            problem,
+            config.objective_risk(),
+            _keys.optimization_key(config.seed),
+            config.samples,
+            None,
+            {"optimized": flat},
+        )
+        held_out = {"initial": held_out["initial"], **measured}
+    chosen = winning_result(result, winner.start, held_out=held_out)
+    return chosen, [candidate.to_dict(candidate is winner) for candidate in screened]
 
 
 def _stage_progress(
@@ -529,12 +695,20 @@ def _summary(
         "case": config.case,
         "options": config.options,
         "metric": metric,
+        "risk": result.risk,
         "initial": {
             "mean": result.initial_mean,
             "variance": result.initial_variance,
+            "terms": result.initial_terms,
             "bound": initial,
         },
-        "optimized": {"mean": result.mean, "variance": result.variance, "bound": optimized},
+        "optimized": {
+            "mean": result.mean,
+            "variance": result.variance,
+            "terms": result.terms,
+            "bound": optimized,
+        },
+        "held_out": result.held_out,
         "improvement": improvement,
         **(
             {
@@ -710,16 +884,19 @@ def _options_taken(function: Callable[..., Any], options: dict[str, Any]) -> dic
 
 
 def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dict[str, Any]]:
-    """Re-solve with FD instead of AD, and with λ = 0 instead of λ, on the same sample set.
+    """Re-solve with FD instead of AD, and with the mean alone (λ = 0) instead of the run's
+    risk, on the same sample set.
 
     The three optimizations are tasks of `executor` (None: one after another in this process).
+    Each takes the configuration's `starts` and keeps the best by objective: `candidates`, a
+    choice by certificates, does not apply, since an ablation certifies nothing.
     Each finished run is added to `ablation.json` in `out` at once, and, in this process, each
     run saves its evaluations after every iteration in `out/checkpoints/`: calling `ablate`
     again with the same configuration (after Ctrl-C, say) keeps the finished runs and resumes
     the unfinished one where it stopped. The checkpoints are removed once all three are done.
 
     Returns:
-        One row per run (label, gradient, variance weight, mean, variance, wall time,
+        One row per run (label, gradient, variance weight, risk, mean, variance, wall time,
         evaluations, iterations, status), also written to `ablation.json` in `out`.
     """
     from assay.executors import LocalExecutor
@@ -728,10 +905,13 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
     out = Path(out)
     config.validate(out)  # a bad setting, case or option fails here, before anything is written
     out.mkdir(parents=True, exist_ok=True)
+    risk = config.objective_risk()
+    weight = risk.variance_weight
+    objective = f"λ = {weight:g}" if weight is not None else str(risk)
     variants = [
-        (f"AD, λ = {config.variance_weight:g}", "ad", config.variance_weight),
-        (f"FD, λ = {config.variance_weight:g}", "fd", config.variance_weight),
-        ("AD, λ = 0", "ad", 0.0),
+        (f"AD, {objective}", "ad", risk),
+        (f"FD, {objective}", "fd", risk),
+        ("AD, λ = 0", "ad", from_variance_weight(0.0)),
     ]
     identity = config.to_toml()
     path = out / "ablation.json"
@@ -744,16 +924,13 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
         "samples": config.samples,
         "method": config.method,
         "max_iterations": config.max_iterations,
+        "starts": config.starts,
     }
     todo = [variant for variant in variants if variant[0] not in finished]
     items = []
-    for label, gradient, weight in todo:
+    for label, gradient, variant_risk in todo:
         logger.info("ablation: %s", label)
-        task_settings: dict[str, Any] = {
-            **settings,
-            "gradient": gradient,
-            "variance_weight": weight,
-        }
+        task_settings: dict[str, Any] = {**settings, "gradient": gradient, "risk": variant_risk}
         if local:
             checkpoints.mkdir(exist_ok=True)
             task_settings["checkpoint"] = checkpoints / _checkpoint_name(identity, label)
@@ -763,11 +940,12 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
         return [finished[label] for label, _, _ in variants if label in finished]
 
     def keep(index: int, result: Any) -> None:
-        label, gradient, weight = todo[index]
+        label, gradient, variant_risk = todo[index]
         finished[label] = {
             "run": label,
             "gradient": gradient,
-            "variance_weight": weight,
+            "variance_weight": variant_risk.variance_weight,
+            "risk": str(variant_risk),
             "mean": result.mean,
             "variance": result.variance,
             "wall_time": result.time,

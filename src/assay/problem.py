@@ -654,15 +654,44 @@ class DesignProblem:
         Returns:
             A vector with one value per simulation.
         """
-        function = self.metric(metric)
+        return self.evaluate_metrics(design, phis, (metric,), chunk_size)[metric]
 
-        def one(pair: tuple[Design, Exogenous]) -> jax.Array:
-            value = jnp.asarray(function(self.simulate(*pair)))
-            if value.shape != ():
-                raise ValueError(
-                    f"metric {metric!r} must return a scalar, got an array of shape {value.shape}"
-                )
-            return value
+    def evaluate_metrics(
+        self,
+        design: Design,
+        phis: Exogenous,
+        metrics: Sequence[str],
+        chunk_size: int | None = None,
+    ) -> dict[str, jax.Array]:
+        """Several metrics of every simulation in a batch, each trace simulated once.
+
+        Args:
+            design: the design to simulate.
+            phis: a batch of exogenous draws, as from `sample_exogenous`.
+            metrics: the names of the metrics (`"cost"` or names in `metrics`).
+            chunk_size: as in `evaluate`.
+
+        Returns:
+            Each metric by name, a vector with one value per simulation.
+
+        Example:
+            >>> problem = toy_problem.with_metrics(size=lambda trace: jnp.abs(trace))
+            >>> phis = problem.sample_exogenous(jax.random.key(0), 8)
+            >>> values = problem.evaluate_metrics(jnp.array([1.0]), phis, ("cost", "size"))
+            >>> {name: vector.shape for name, vector in values.items()}
+            {'cost': (8,), 'size': (8,)}
+        """
+        functions = {name: self.metric(name) for name in metrics}
+
+        def one(pair: tuple[Design, Exogenous]) -> dict[str, jax.Array]:
+            trace = self.simulate(*pair)
+            values = {name: jnp.asarray(function(trace)) for name, function in functions.items()}
+            for name, value in values.items():
+                if value.shape != ():
+                    raise ValueError(
+                        f"metric {name!r} must return a scalar, got an array of shape {value.shape}"
+                    )
+            return values
 
         # Each simulation gets its own copy of the design: when the batch is sharded over
         # devices, a shared design made the reverse pass reduce its gradient across devices at

@@ -421,6 +421,32 @@ class Risk:
     # --- what it needs -------------------------------------------------------------------
 
     @property
+    def variance_weight(self) -> float | None:
+        """w where this risk is `mean() + w * variance()` of the cost (what the optimizer's
+        `variance_weight=w` means), else None.
+
+        Example:
+            >>> from assay.risk import DEFAULT, cvar
+            >>> DEFAULT.variance_weight, (DEFAULT + cvar(0.9)).variance_weight
+            (0.1, None)
+        """
+        weights = {term: weight for weight, term in self.terms}
+        if set(weights) != {Mean(), Variance()} or weights[Mean()] != 1.0:
+            return None
+        return weights[Variance()]
+
+    @property
+    def has_tail(self) -> bool:
+        """Whether the risk has a CVaR term (a tail that a sample set can overfit).
+
+        Example:
+            >>> from assay.risk import DEFAULT, cvar
+            >>> DEFAULT.has_tail, (DEFAULT + cvar(0.9)).has_tail
+            (False, True)
+        """
+        return any(isinstance(term, CVaR) for _, term in self.terms)
+
+    @property
     def metrics(self) -> tuple[str, ...]:
         """The names of the metrics the risk reads, sorted.
 
@@ -461,7 +487,8 @@ this problem does not have; its metrics are ['cost']
         return {str(term): term.tail_runs(n) for _, term in self.terms if isinstance(term, CVaR)}
 
     def check_samples(self, n: int) -> None:
-        """Raise a ValueError if a CVaR term's tail holds less than one of `n` runs.
+        """Raise a ValueError if `n` runs cannot estimate a term: a CVaR term's tail holds
+        less than one run, or a weighted variance has fewer than two runs.
 
         Example:
             >>> from assay.risk import cvar
@@ -473,6 +500,15 @@ this problem does not have; its metrics are ['cost']
 less than one; it needs at least 100 samples, and many more for a tail estimate that does not \
 overfit the sample set (see docs/risk.md)
         """
+        for weight, term in self.terms:
+            if isinstance(term, Variance) and weight > 0 and n < 2:
+                raise ValueError(
+                    f"the risk {str(self)!r} weighs a variance, which needs samples >= 2 to "
+                    f"estimate, got samples={n}"
+                )
+        self._check_tails(n)
+
+    def _check_tails(self, n: int) -> None:
         for _, term in self.terms:
             if isinstance(term, CVaR) and term.tail_runs(n) < 1.0:
                 raise ValueError(f"{term} of {n} samples: {_too_few(term, n)}")
@@ -493,7 +529,7 @@ overfit the sample set (see docs/risk.md)
 
         Raises:
             ValueError: a metric is missing, or its values are not a vector of the common
-                length N, or a CVaR term's tail holds less than one run (`check_samples`).
+                length N, or a CVaR term's tail holds less than one run.
 
         Example:
             >>> from assay.risk import cvar, mean, variance
@@ -521,7 +557,7 @@ overfit the sample set (see docs/risk.md)
         lengths = {name: vector.shape[0] for name, vector in vectors.items()}
         if len(set(lengths.values())) > 1:
             raise ValueError(f"the metrics must have one value per run each, got lengths {lengths}")
-        self.check_samples(next(iter(lengths.values())))
+        self._check_tails(next(iter(lengths.values())))
         means = {name: jnp.mean(vector) for name, vector in vectors.items()}
         parts: dict[str, Scalar] = {}
         total: Scalar | None = None

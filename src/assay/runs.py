@@ -41,6 +41,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from assay._io import atomic_write_bytes, atomic_write_json
 from assay._types import Design
@@ -465,13 +466,19 @@ def _some(items: list[str], limit: int = 8) -> str:
 
 
 def history_csv(history: Iterable[IterationRecord]) -> str:
-    """The optimization history as CSV text, one row per iteration."""
+    """The optimization history as CSV text, one row per iteration (`IterationRecord.to_dict`:
+    a risk's terms beyond the mean and the variance of the cost are columns after the record's
+    own, named by their text)."""
+    rows = [record.to_dict() for record in history]
     buffer = io.StringIO()
-    fields = list(IterationRecord.__dataclass_fields__)
+    fields = (
+        list(rows[0])
+        if rows
+        else [f for f in IterationRecord.__dataclass_fields__ if f not in ("terms", "start")]
+    )
     writer = csv.DictWriter(buffer, fieldnames=fields)
     writer.writeheader()
-    for record in history:
-        writer.writerow(record.to_dict())
+    writer.writerows(rows)
     return buffer.getvalue()
 
 
@@ -484,16 +491,34 @@ def optimization_summary(result: OptimizeResult) -> dict[str, Any]:
         "message": result.message,
         "iterations": result.iterations,
         "evaluations": result.evaluations,
+        "risk": result.risk,
         "initial": {
             "objective": result.initial_objective,
             "mean": result.initial_mean,
             "variance": result.initial_variance,
+            "terms": result.initial_terms,
         },
         "optimized": {
             "objective": result.objective,
             "mean": result.mean,
             "variance": result.variance,
+            "terms": result.terms,
         },
+        "held_out": result.held_out,
+        "starts": [
+            {
+                "start": index,
+                "initial_design": start.settings["initial_design"],
+                "design": np.asarray(ravel_pytree(start.design)[0], dtype=np.float64).tolist(),
+                "objective": start.objective,
+                "mean": start.mean,
+                "variance": start.variance,
+                "terms": start.terms,
+                "status": start.status,
+                "iterations": start.iterations,
+            }
+            for index, start in enumerate(result.starts)
+        ],
         "timings": {"compile": result.compile_time, "optimize": result.run_time},
         "settings": result.settings,
     }

@@ -39,13 +39,14 @@ def same_run(first, second):
 
 
 def test_the_names_the_command_line_takes():
-    assert METHODS == ("L-BFGS-B", "SLSQP", "trust-constr", "adam")
+    assert METHODS == ("L-BFGS-B", "SLSQP", "trust-constr", "adam", "cma-es+L-BFGS-B")
     assert CONSTRAINED_METHODS == ("SLSQP", "trust-constr")
     assert [choose_method(name) for name in METHODS] == [
         assay.LBFGSB(),
         assay.SLSQP(),
         assay.TrustConstr(),
         assay.Adam(),
+        assay.CMAES(),
     ]
 
 
@@ -92,6 +93,7 @@ def test_settings_record_what_they_recorded_before_methods_were_values(rosenbroc
         "gradient": "ad",
         "samples": 8,
         "variance_weight": 0.1,
+        "risk": "mean + 0.1*variance",
         "key": [0, 0],
         "initial_design": [-1.2, 1.0],
         "max_iterations": 3,
@@ -105,6 +107,7 @@ def test_settings_record_what_they_recorded_before_methods_were_values(rosenbroc
         "gradient",
         "samples",
         "variance_weight",
+        "risk",
         "resample",
         "learning_rate",
         "key",
@@ -180,10 +183,10 @@ def test_a_checkpoint_of_a_name_resumes_with_its_value(rosenbrock, key, tmp_path
         (
             "adam",
             {"tolerance": 1e-8},
-            r"tolerance is an option of LBFGSB, SLSQP and TrustConstr, not of 'adam'; pass "
+            r"tolerance is an option of LBFGSB, SLSQP, TrustConstr and CMAES, not of 'adam'; pass "
             r"method=LBFGSB\(tolerance=1e-08\)",
         ),
-        ("adam", {"scale": None}, r"scale is an option of LBFGSB, SLSQP and TrustConstr"),
+        ("adam", {"scale": None}, r"scale is an option of LBFGSB, SLSQP, TrustConstr and CMAES"),
         (
             assay.LBFGSB(scale=None),
             {"tolerance": 1e-8},
@@ -194,7 +197,7 @@ def test_a_checkpoint_of_a_name_resumes_with_its_value(rosenbrock, key, tmp_path
         (
             assay.Adam(),
             {"scale": "auto"},
-            r"scale is an option of LBFGSB, SLSQP and TrustConstr, not of 'adam'",
+            r"scale is an option of LBFGSB, SLSQP, TrustConstr and CMAES, not of 'adam'",
         ),
         ("BFGS", {}, r"unknown method 'BFGS'; choose one of \['L-BFGS-B', 'SLSQP', "),
         (assay.LBFGSB, {}, r"got the class LBFGSB: pass method=LBFGSB\(\)"),

@@ -6,6 +6,7 @@ from jax.test_util import check_grads
 
 import assay
 from assay.objective import make_value_and_grad
+from assay.risk import DEFAULT
 
 STANDARD_NORMAL = {"phi": dist.Normal(0.0, 1.0)}
 
@@ -100,8 +101,8 @@ def test_ad_gradient_matches_finite_differences(rosenbrock, key):
     problem = rosenbrock()
     phis = problem.sample_exogenous(key, 32)
     flat = jnp.array([0.3, -0.4])
-    _, ad, _ = make_value_and_grad(problem, 0.1, "ad")(flat, phis)
-    _, fd, _ = make_value_and_grad(problem, 0.1, "fd")(flat, phis)
+    _, ad, _ = make_value_and_grad(problem, DEFAULT, "ad")(flat, phis)
+    _, fd, _ = make_value_and_grad(problem, DEFAULT, "fd")(flat, phis)
     np.testing.assert_allclose(fd, ad, rtol=1e-6)
     check_grads(lambda x: problem.objective(x, phis, 0.1), (flat,), order=2, modes=("rev",))
 

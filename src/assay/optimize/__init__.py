@@ -1,9 +1,12 @@
-"""Variance-regularized robust design optimization (paper Sec. IV), one entry function."""
+"""Robust design optimization (paper Sec. IV) of a risk of the cost, one entry function."""
 
 from __future__ import annotations
 
+import concurrent.futures
+import dataclasses
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -16,18 +19,22 @@ import numpy as np
 from assay._sharding import shard_batch
 from assay._types import Key
 from assay.fingerprint import problem_fingerprint
-from assay.objective import GRADIENTS, make_value_and_grad
+from assay.objective import GRADIENTS, make_value_and_grad, objective_terms
 from assay.optimize.adam import Adam
 from assay.optimize.choice import CONSTRAINED_METHODS, METHODS, UNSET, Unset, choose_method
+from assay.optimize.cmaes import CMAES
 from assay.optimize.evaluator import Evaluator, NonFiniteObjectiveError
 from assay.optimize.lbfgsb import LBFGSB
 from assay.optimize.method import Method, Minimization
 from assay.optimize.result import IterationRecord, OptimizeResult, Outcome, Status
 from assay.optimize.slsqp import SLSQP
+from assay.optimize.starts import STARTS_FOLD, BatchedObjective, start_designs
 from assay.optimize.trust_constr import TrustConstr
 from assay.problem import DesignProblem, check_key
+from assay.risk import Risk, from_variance_weight, parse_risk
 
 __all__ = [
+    "CMAES",
     "CONSTRAINED_METHODS",
     "LBFGSB",
     "METHODS",
@@ -41,6 +48,7 @@ __all__ = [
     "Outcome",
     "Status",
     "TrustConstr",
+    "held_out_figures",
     "optimize",
 ]
 
@@ -55,16 +63,22 @@ _RECORDED_OPTIONS: dict[str, Any] = {
 """The method options every run records in `settings` (and so in its checkpoint and
 `optimize.json`), with these values where the method does not take them."""
 
+HELD_OUT_FOLD = 2**32 - 1
+"""What the held-out sample set folds into the optimization's key (`fold_in(key, HELD_OUT_FOLD)`).
+Adam's resampling folds in its step numbers, which stay far below it."""
+
 
 def optimize(
     problem: DesignProblem,
     *,
     key: Key,
     samples: int = 512,
-    variance_weight: float = 0.1,
+    risk: Risk | str | None = None,
+    variance_weight: float | None = None,
     method: str | Method = "L-BFGS-B",
     gradient: str = "ad",
     max_iterations: int = 100,
+    starts: int = 1,
     tolerance: float | Unset | None = UNSET,
     learning_rate: float | Unset = UNSET,
     resample: bool | Unset = UNSET,
@@ -73,7 +87,7 @@ def optimize(
     checkpoint: str | Path | None = None,
     callback: Callable[[IterationRecord], bool | None] | None = None,
 ) -> OptimizeResult:
-    """Minimize mean cost + `variance_weight` * variance of the cost over the design.
+    """Minimize a risk of the cost and metrics over the design: mean + 0.1 variance by default.
 
     The sample set of exogenous parameters is drawn once from `key` and held fixed for the whole
     run (common random numbers: a sample-average approximation), so the objective the optimizer
@@ -84,14 +98,31 @@ def optimize(
         problem: the design problem.
         key: the random key the sample set is drawn from (`jax.random.key(seed)`).
         samples: the number N of exogenous draws in the sample set.
-        variance_weight: λ >= 0, the weight of the unbiased variance.
+        risk: what to minimize over the sample set, an `assay.risk.Risk`
+            (`mean() + 0.1 * variance() + 2 * cvar(0.99, metric="max_estimation_error")`)
+            or its text (`assay.risk.parse_risk`). None: `mean() + 0.1 * variance()`, the
+            paper's objective (eq. 2). A risk with a CVaR term is also evaluated, at the initial
+            and the optimized design, on a held-out sample set of the same size drawn from
+            `fold_in(key, HELD_OUT_FOLD)` (`OptimizeResult.held_out`): a tail fitted to the
+            sample set shows there (docs/risk.md).
+        variance_weight: λ >= 0, the shorthand for `risk=mean() + λ * variance()`; give
+            `risk` or `variance_weight`, not both.
         method: the method with its options: `LBFGSB(...)` (box bounds), `SLSQP(...)` or
-            `TrustConstr(...)` (box bounds and `problem.constraints`), or `Adam(...)` (Optax,
-            box bounds by projection); or its name ("L-BFGS-B", "SLSQP", "trust-constr",
-            "adam") for that method with its default options.
+            `TrustConstr(...)` (box bounds and `problem.constraints`), `Adam(...)` (Optax,
+            box bounds by projection) or `CMAES(...)` (a CMA-ES global search, then L-BFGS-B);
+            or its name ("L-BFGS-B", "SLSQP", "trust-constr", "adam", "cma-es+L-BFGS-B") for
+            that method with its default options.
         gradient: "ad" for exact gradients by automatic differentiation, "fd" for central finite
             differences of the same objective (the paper's ablation).
         max_iterations: the most iterations (Adam: steps) to take.
+        starts: K >= 1: optimize the given design and K - 1 others (`start_designs`: a Latin
+            hypercube over the finite boxes, perturbations of the given design elsewhere,
+            placed from `fold_in(key, STARTS_FOLD)`) on the same sample set. The starts run
+            together, each in a thread of its own, their designs evaluated a round at a time
+            in one batch of one compiled function; the result is the best start's, by
+            objective, with every start's result in `OptimizeResult.starts` and the given
+            design's initial figures. A checkpoint `run.npz` becomes one per start,
+            `run.start-k.npz`. Not with a method that resamples (Adam(resample=True)).
         tolerance, learning_rate, resample, scale: shorthands for a method given by name:
             `method="adam", learning_rate=0.05` runs `Adam(learning_rate=0.05)`. Left out,
             the method's defaults apply. An option the method does not take (`learning_rate`
@@ -102,15 +133,19 @@ def optimize(
             exists, the run replays it and continues, reaching the same result as an
             uninterrupted run. The resumed run's times count each replayed evaluation at the
             time it took when it was made, so they add up the sessions' work.
-        callback: called with an `IterationRecord` after every iteration; returning True stops.
+        callback: called with an `IterationRecord` after every iteration; returning True stops
+            (that start only, with `starts`: the record's `start` says which; calls are
+            serialized, from the starts' threads).
 
     Returns:
         An `OptimizeResult`. Ctrl-C returns the best design so far with
         `Status.INTERRUPTED` (and the checkpoint saved).
 
     Raises:
-        ValueError: for bad arguments, and `NonFiniteObjectiveError` (a ValueError) when the
-            cost or gradient is NaN or infinite, naming the iteration, design and samples.
+        ValueError: for bad arguments (a risk on a metric the problem lacks or one that is not
+            a scalar, a CVaR tail of less than one run, ...), checked before any simulation;
+            and `NonFiniteObjectiveError` (a ValueError) when the objective or gradient is NaN
+            or infinite, naming the iteration, design, metric and samples.
 
     Example:
         >>> import jax, jax.numpy as jnp, numpyro.distributions as dist
@@ -130,7 +165,8 @@ def optimize(
         ('L-BFGS-B', 1e-12)
     """
     started = time.perf_counter()
-    _check_arguments(problem, samples, variance_weight, gradient, max_iterations)
+    _check_arguments(problem, samples, gradient, max_iterations, starts)
+    risk = _objective_risk(problem, samples, risk, variance_weight)
     method = choose_method(
         method, tolerance=tolerance, learning_rate=learning_rate, resample=resample, scale=scale
     )
@@ -139,11 +175,16 @@ def optimize(
             f"method {method.name!r} cannot honour problem.constraints; use one of "
             f"{list(CONSTRAINED_METHODS)}, or remove the constraints"
         )
+    if starts > 1 and method.resamples:
+        raise ValueError(
+            f"starts={starts} needs one fixed sample set for every start, but {method!r} draws "
+            "a fresh one each step; use resample=False, or starts=1"
+        )
     key = check_key(key)
     x0 = np.asarray(problem.flatten(problem.design), dtype=np.float64)
     lower, upper = problem.flat_bounds()
     fixed = problem.sample_exogenous(key, samples)
-    _check_cost_is_scalar(problem, fixed)
+    _check_metrics_are_scalars(problem, fixed, risk)
 
     fixed = shard_batch(fixed)
 
@@ -157,7 +198,8 @@ def optimize(
         "method": method.name,
         "gradient": gradient,
         "samples": int(samples),
-        "variance_weight": float(variance_weight),
+        "variance_weight": risk.variance_weight,
+        "risk": str(risk),
         "resample": options.pop("resample"),
         "learning_rate": options.pop("learning_rate"),
         "key": np.asarray(jax.random.key_data(key)).ravel().tolist(),
@@ -170,95 +212,218 @@ def optimize(
         "precision": "double" if problem.flatten(problem.design).dtype == np.float64 else "single",
         **options,  # the options of a method other than the built-in ones
     }
-    function = make_value_and_grad(problem, variance_weight, gradient, chunk_size)
-    evaluator = Evaluator(
-        function,
-        phis_for_step,
-        np.asarray(problem.flatten(problem.design)),
-        {k: v for k, v in settings.items() if k != "max_iterations"},
-        checkpoint,
-        _per_sample_gradients(problem),
-        problem.entry_names,
+    # What a checkpoint must match. A risk that `variance_weight` says whole is recorded by
+    # that weight alone, as checkpoints were before risks, so that those still resume.
+    identity = {k: v for k, v in settings.items() if k != "max_iterations"}
+    if risk.variance_weight is not None:
+        del identity["risk"]
+    term_names = tuple(str(term) for _, term in risk.terms)
+    function = make_value_and_grad(problem, risk, gradient, chunk_size)
+    example = np.asarray(problem.flatten(problem.design))
+    common: dict[str, Any] = dict(
+        diagnose=_per_sample_gradients(problem, risk),
+        entry_names=problem.entry_names,
         fingerprint=problem_fingerprint(problem),
+        terms=term_names,
     )
-    history: list[IterationRecord] = []
-
-    def on_iteration(x: np.ndarray) -> bool:
-        evaluation = evaluator.lookup(x) or evaluator(x)
-        record = IterationRecord(
-            iteration=len(history) + 1,
-            objective=evaluation.objective,
-            mean=evaluation.mean,
-            variance=evaluation.variance,
-            gradient_norm=float(np.linalg.norm(evaluation.gradient)),
-            evaluations=len(evaluator.log),
-            elapsed=time.perf_counter() - started + evaluator.replayed_seconds,
-        )
-        history.append(record)
-        evaluator.iteration = len(history)
-        evaluator.save()
-        logger.info(
-            "iteration %d: objective %.6g (mean %.6g, variance %.6g), |gradient| %.3g, %.1f s",
-            record.iteration,
-            record.objective,
-            record.mean,
-            record.variance,
-            record.gradient_norm,
-            record.elapsed,
-        )
-        return bool(callback(record)) if callback is not None else False
-
     constraints = _constraint_functions(problem) if method.constrained else None
-    interrupted = False
-    try:
-        evaluator(x0)
-        outcome = method.run(
-            Minimization(evaluator, x0, lower, upper, constraints, max_iterations, on_iteration)
-        )
-    except KeyboardInterrupt:
-        interrupted = True
+    stop = threading.Event()  # set: the other starts stop at their next iteration
+    interrupt = threading.Event()  # set: Ctrl-C reached the main thread; each start stops
+    callback_lock = threading.Lock()
+
+    def run_start(start: int, evaluator: Evaluator, x0: np.ndarray) -> OptimizeResult:
+        """One start's optimization from `x0`, logged by `evaluator`."""
+        history: list[IterationRecord] = []
+
+        def on_iteration(x: np.ndarray) -> bool:
+            evaluation = evaluator.lookup(x) or evaluator(x)
+            record = IterationRecord(
+                iteration=len(history) + 1,
+                objective=evaluation.objective,
+                mean=evaluation.mean,
+                variance=evaluation.variance,
+                gradient_norm=float(np.linalg.norm(evaluation.gradient)),
+                evaluations=len(evaluator.log),
+                elapsed=time.perf_counter() - started + evaluator.replayed_seconds,
+                terms=dict(zip(term_names, evaluation.terms, strict=True)),
+                start=start,
+            )
+            history.append(record)
+            evaluator.iteration = len(history)
+            evaluator.save()
+            logger.info(
+                "%siteration %d: objective %.6g (mean %.6g, variance %.6g), |gradient| %.3g, "
+                "%.1f s",
+                f"start {start}, " if starts > 1 else "",
+                record.iteration,
+                record.objective,
+                record.mean,
+                record.variance,
+                record.gradient_norm,
+                record.elapsed,
+            )
+            if interrupt.is_set():
+                raise KeyboardInterrupt
+            with callback_lock:
+                asked = bool(callback(record)) if callback is not None else False
+            return asked or stop.is_set()
+
+        interrupted = False
+        try:
+            evaluator(x0)
+            outcome = method.run(
+                Minimization(evaluator, x0, lower, upper, constraints, max_iterations, on_iteration)
+            )
+        except KeyboardInterrupt:
+            interrupted = True
+            evaluator.save()
+            outcome = Outcome(
+                evaluator.best().design,
+                Status.INTERRUPTED,
+                "interrupted; run again with the same checkpoint to resume"
+                if checkpoint is not None
+                else "interrupted",
+            )
+        x = outcome.design
+        final = evaluator.lookup(x) or (evaluator.best() if interrupted else evaluator(x))
         evaluator.save()
-        outcome = Outcome(
-            evaluator.best().design,
-            Status.INTERRUPTED,
-            "interrupted; run again with the same checkpoint to resume"
-            if checkpoint is not None
-            else "interrupted",
+        initial = evaluator.log[0]
+        return OptimizeResult(
+            design=problem.unflatten(jnp.asarray(x.astype(example.dtype))),
+            objective=final.objective,
+            mean=final.mean,
+            variance=final.variance,
+            initial_objective=initial.objective,
+            initial_mean=initial.mean,
+            initial_variance=initial.variance,
+            iterations=len(history),
+            evaluations=len(evaluator.log),
+            success=outcome.status is Status.CONVERGED,
+            status=outcome.status,
+            message=outcome.message,
+            history=tuple(history),
+            compile_time=evaluator.compile_time,
+            run_time=time.perf_counter() - started + evaluator.replayed_seconds,
+            method=method.name,
+            gradient=gradient,
+            settings={**settings, "initial_design": x0.tolist()},
+            risk=str(risk),
+            terms=dict(zip(term_names, final.terms, strict=True)),
+            initial_terms=dict(zip(term_names, initial.terms, strict=True)),
+            held_out=None,
+            starts=(),
         )
-    x = outcome.design
-    final = evaluator.lookup(x) or (evaluator.best() if interrupted else evaluator(x))
-    evaluator.save()
-    initial = evaluator.log[0]
-    return OptimizeResult(
-        design=problem.unflatten(
-            jnp.asarray(x.astype(np.asarray(problem.flatten(problem.design)).dtype))
+
+    if starts == 1:
+        evaluator = Evaluator(function, phis_for_step, example, identity, checkpoint, **common)
+        result = run_start(0, evaluator, x0)
+    else:
+        result = _best_of_starts(
+            [
+                (k, design, _start_checkpoint(checkpoint, k))
+                for k, design in enumerate(
+                    start_designs(x0, lower, upper, starts, _starts_seed(key))
+                )
+            ],
+            BatchedObjective(function, fixed, example, starts),
+            lambda k, design, path, batch: Evaluator(
+                batch.slot(k),
+                phis_for_step,
+                example,
+                {**identity, "initial_design": design.tolist(), "start": k},
+                path,
+                compiled=True,
+                **common,
+            ),
+            run_start,
+            stop,
+            interrupt,
+        )
+        result = dataclasses.replace(result, settings={**settings, "starts": starts})
+    if risk.has_tail and result.status is not Status.INTERRUPTED:
+        designs = {"initial": x0, "optimized": np.asarray(problem.flatten(result.design))}
+        result = dataclasses.replace(
+            result, held_out=held_out_figures(problem, risk, key, samples, chunk_size, designs)
+        )
+    return result
+
+
+def _starts_seed(key: Key) -> np.ndarray:
+    """The seed of the starts' Latin hypercube: key data of `fold_in(key, STARTS_FOLD)`."""
+    return np.asarray(jax.random.key_data(jax.random.fold_in(key, STARTS_FOLD))).ravel()
+
+
+def _start_checkpoint(checkpoint: str | Path | None, start: int) -> Path | None:
+    """Start k's checkpoint beside the given one: `run.npz` -> `run.start-k.npz`."""
+    if checkpoint is None:
+        return None
+    path = Path(checkpoint)
+    return path.with_name(f"{path.stem}.start-{start}{path.suffix}")
+
+
+def _best_of_starts(
+    starts: list[tuple[int, np.ndarray, Path | None]],
+    batch: BatchedObjective,
+    make_evaluator: Callable[..., Evaluator],
+    run_start: Callable[[int, Evaluator, np.ndarray], OptimizeResult],
+    stop: threading.Event,
+    interrupt: threading.Event,
+) -> OptimizeResult:
+    """Run every start in a thread of its own on one batch; the best, holding them all.
+
+    The best is the start with the lowest objective; its result holds every start's in
+    `starts`, the given design's initial figures and the batch's compile time. A start that
+    fails stops the others at their next iteration, and its error is raised; Ctrl-C stops every
+    start (each result `Status.INTERRUPTED`, checkpoints saved).
+    """
+
+    def one(index: int) -> OptimizeResult:
+        k, design, path = starts[index]
+        try:
+            return run_start(k, make_evaluator(k, design, path, batch), design)
+        except BaseException:
+            stop.set()
+            raise
+        finally:
+            batch.leave(k)
+
+    with concurrent.futures.ThreadPoolExecutor(len(starts)) as pool:
+        futures = [pool.submit(one, index) for index in range(len(starts))]
+        try:
+            concurrent.futures.wait(futures)
+        except KeyboardInterrupt:
+            interrupt.set()
+            concurrent.futures.wait(futures)
+    results = [future.result() for future in futures]  # raises the first start's error
+    index = min(range(len(results)), key=lambda k: results[k].objective)
+    best = results[index]
+    given = results[0]
+    interrupted = any(result.status is Status.INTERRUPTED for result in results)
+    return dataclasses.replace(
+        best,
+        initial_objective=given.initial_objective,
+        initial_mean=given.initial_mean,
+        initial_variance=given.initial_variance,
+        initial_terms=given.initial_terms,
+        status=Status.INTERRUPTED if interrupted else best.status,
+        success=best.success and not interrupted,
+        message=(
+            f"start {index} of {len(results)} is the best: {best.message}"
+            + ("; interrupted: run again with the same checkpoint to resume" if interrupted else "")
         ),
-        objective=final.objective,
-        mean=final.mean,
-        variance=final.variance,
-        initial_objective=initial.objective,
-        initial_mean=initial.mean,
-        initial_variance=initial.variance,
-        iterations=len(history),
-        evaluations=len(evaluator.log),
-        success=outcome.status is Status.CONVERGED,
-        status=outcome.status,
-        message=outcome.message,
-        history=tuple(history),
-        compile_time=evaluator.compile_time,
-        run_time=time.perf_counter() - started + evaluator.replayed_seconds,
-        method=method.name,
-        gradient=gradient,
-        settings=settings,
+        compile_time=batch.compile_time,
+        # Every start's clock began with the call (and counts what it replayed).
+        run_time=max(result.run_time for result in results),
+        starts=tuple(results),
     )
 
 
 def _check_arguments(
     problem: DesignProblem,
     samples: int,
-    variance_weight: float,
     gradient: str,
     max_iterations: int,
+    starts: int,
 ) -> None:
     if not isinstance(problem, DesignProblem):
         raise ValueError(f"problem must be an assay.DesignProblem, got {type(problem).__name__}")
@@ -266,32 +431,119 @@ def _check_arguments(
         raise ValueError(f"gradient must be one of {list(GRADIENTS)}, got {gradient!r}")
     if not isinstance(samples, int | np.integer) or samples < 1:
         raise ValueError(f"samples must be a positive integer, got {samples!r}")
-    if not math.isfinite(variance_weight) or variance_weight < 0:
-        raise ValueError(f"variance_weight must be a finite number >= 0, got {variance_weight!r}")
-    if variance_weight > 0 and samples < 2:
-        raise ValueError(
-            f"a variance weight of {variance_weight} needs samples >= 2 to estimate a variance, "
-            f"got samples={samples}"
-        )
     if not isinstance(max_iterations, int | np.integer) or max_iterations < 1:
         raise ValueError(f"max_iterations must be a positive integer, got {max_iterations!r}")
+    if isinstance(starts, bool) or not isinstance(starts, int | np.integer) or starts < 1:
+        raise ValueError(
+            f"starts must be a positive integer (1: the given design alone), got {starts!r}"
+        )
 
 
-def _check_cost_is_scalar(problem: DesignProblem, phis: Any) -> None:
+def _objective_risk(
+    problem: DesignProblem, samples: int, risk: Risk | str | None, variance_weight: float | None
+) -> Risk:
+    """The risk to minimize, from `risk` or its shorthand `variance_weight`, checked against the
+    problem and the sample set's size."""
+    if risk is not None and variance_weight is not None:
+        raise ValueError(
+            f"give risk or variance_weight, not both (got risk={str(risk)!r} and "
+            f"variance_weight={variance_weight!r}): variance_weight=w is "
+            "risk=mean() + w * variance()"
+        )
+    if variance_weight is not None:
+        if (
+            isinstance(variance_weight, bool)
+            or not isinstance(variance_weight, int | float | np.integer | np.floating)
+            or not math.isfinite(variance_weight)
+            or variance_weight < 0
+        ):
+            raise ValueError(
+                f"variance_weight must be a finite number >= 0, got {variance_weight!r}"
+            )
+        risk = from_variance_weight(float(variance_weight))
+    elif risk is None:
+        risk = from_variance_weight(0.1)
+    elif isinstance(risk, str):
+        risk = parse_risk(risk)
+    elif not isinstance(risk, Risk):
+        raise ValueError(
+            "risk must be an assay.risk.Risk (mean() + 0.1 * variance()) or its text "
+            f'("mean + 0.1*variance"), got {type(risk).__name__}'
+        )
+    risk.check(problem)
+    risk.check_samples(samples)
+    return risk
+
+
+def _check_metrics_are_scalars(problem: DesignProblem, phis: Any, risk: Risk) -> None:
+    """Each metric the objective reads (the cost and the risk's) returns a scalar per run."""
     phi = jax.tree_util.tree_map(lambda leaf: leaf[0], phis)
     try:
-        shape = jax.eval_shape(lambda: problem.cost(problem.simulate(problem.design, phi))).shape
+        trace = jax.eval_shape(lambda: problem.simulate(problem.design, phi))
     except Exception as error:
         raise ValueError(
             f"simulating the initial design failed: {type(error).__name__}: {error}"
         ) from error
-    if shape != ():
-        raise ValueError(f"cost must return a scalar, got an array of shape {shape}")
+    for name in sorted({"cost", *risk.metrics}, key=lambda name: (name != "cost", name)):
+        try:
+            shape = jax.eval_shape(problem.metric(name), trace).shape
+        except Exception as error:
+            raise ValueError(
+                f"metric {name!r} failed on the initial design's trace: "
+                f"{type(error).__name__}: {error}"
+            ) from error
+        if shape != ():
+            what = "cost" if name == "cost" else f"metric {name!r} (read by the risk)"
+            raise ValueError(f"{what} must return a scalar, got an array of shape {shape}")
 
 
-def _per_sample_gradients(problem: DesignProblem) -> Callable[..., Any]:
+def held_out_figures(
+    problem: DesignProblem,
+    risk: Risk,
+    key: Key,
+    samples: int,
+    chunk_size: int | None,
+    designs: dict[str, np.ndarray],
+) -> dict[str, dict[str, float]]:
+    """The objective and each risk term at each design, by label, on the held-out sample set:
+    `samples` fresh draws from `fold_in(key, HELD_OUT_FOLD)` (what `OptimizeResult.held_out`
+    holds for the initial and the optimized design).
+
+    Example:
+        >>> from assay.risk import cvar, mean
+        >>> figures = held_out_figures(
+        ...     toy_problem, mean() + cvar(0.9), jax.random.key(0), 100, None, {"given": [1.0]}
+        ... )
+        >>> sorted(figures["given"])
+        ['cvar(0.9)', 'mean', 'objective']
+    """
+    phis = shard_batch(problem.sample_exogenous(jax.random.fold_in(key, HELD_OUT_FOLD), samples))
+    dtype = np.asarray(problem.flatten(problem.design)).dtype
+    term_names = [str(term) for _, term in risk.terms]
+
+    @jax.jit
+    def evaluate(flat: jax.Array) -> tuple[jax.Array, jax.Array]:
+        value, parts = objective_terms(problem, problem.unflatten(flat), phis, risk, chunk_size)
+        return value, parts.terms
+
+    held_out = {}
+    for label, flat in designs.items():
+        value, terms = evaluate(jnp.asarray(np.asarray(flat).astype(dtype)))
+        held_out[label] = {
+            "objective": float(value),
+            **{name: float(term) for name, term in zip(term_names, np.asarray(terms), strict=True)},
+        }
+    return held_out
+
+
+def _per_sample_gradients(problem: DesignProblem, risk: Risk) -> Callable[..., Any]:
+    """Each run's gradient of the sum of the metrics the objective reads (to say which runs
+    make a gradient non-finite)."""
+    metrics = [problem.metric(name) for name in sorted({"cost", *risk.metrics})]
+
     def one(flat: jax.Array, phi: Any) -> jax.Array:
-        return problem.cost(problem.simulate(problem.unflatten(flat), phi))
+        trace = problem.simulate(problem.unflatten(flat), phi)
+        return sum((metric(trace) for metric in metrics), start=jnp.zeros(()))
 
     per_sample = jax.vmap(jax.grad(one), in_axes=(None, 0))
     return jax.jit(per_sample)

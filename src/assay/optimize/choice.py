@@ -12,16 +12,17 @@ import enum
 from typing import Any
 
 from assay.optimize.adam import Adam
+from assay.optimize.cmaes import CMAES
 from assay.optimize.lbfgsb import LBFGSB
 from assay.optimize.method import Method
 from assay.optimize.slsqp import SLSQP
 from assay.optimize.trust_constr import TrustConstr
 
-KINDS: tuple[type[Method], ...] = (LBFGSB, SLSQP, TrustConstr, Adam)
+KINDS: tuple[type[Method], ...] = (LBFGSB, SLSQP, TrustConstr, Adam, CMAES)
 """Every built-in method, in the order the command line lists them."""
 
 METHODS: tuple[str, ...] = tuple(kind.name for kind in KINDS)
-"""The method names: `("L-BFGS-B", "SLSQP", "trust-constr", "adam")`."""
+"""The method names: `("L-BFGS-B", "SLSQP", "trust-constr", "adam", "cma-es+L-BFGS-B")`."""
 
 CONSTRAINED_METHODS: tuple[str, ...] = tuple(kind.name for kind in KINDS if kind.constrained)
 """The names of the methods that honour `problem.constraints`."""
@@ -89,7 +90,8 @@ def choose_method(method: str | Method, **options: Any) -> Method:
     if method not in kinds:
         raise ValueError(
             f"unknown method {method!r}; choose one of {list(METHODS)}, or pass a method value "
-            "(assay.LBFGSB(...), assay.SLSQP(...), assay.TrustConstr(...), assay.Adam(...))"
+            "(assay.LBFGSB(...), assay.SLSQP(...), assay.TrustConstr(...), assay.Adam(...), "
+            "assay.CMAES(...))"
         )
     kind = kinds[method]
     for name, value in given.items():

@@ -47,13 +47,16 @@ class Evaluation:
     gradient: np.ndarray
     seconds: float
     """Wall time of the evaluation (its compilation excluded)."""
+    terms: tuple[float, ...] = ()
+    """Each term of the risk unweighted, in the order of `Risk.terms`."""
 
 
 class Evaluator:
     """Evaluates a compiled value-and-gradient function and keeps the log.
 
     Args:
-        function: `(flat_design, phis) -> (objective, gradient, (mean, variance, costs))`.
+        function: `(flat_design, phis) -> (objective, gradient, ObjectiveTerms)`
+            (`assay.objective.make_value_and_grad`).
         phis_for_step: the sample set for a given step (fixed, or fresh per step).
         dtype: the dtype of the flat design the function expects.
         settings: identifies the run; a checkpoint with other settings is refused.
@@ -64,6 +67,10 @@ class Evaluator:
         fingerprint: the problem's fingerprint (`assay.fingerprint.problem_fingerprint`),
             saved with the settings: a checkpoint of another problem, or one saved without a
             fingerprint, is then refused, saying what differs. `None` saves and checks none.
+        terms: the texts of the risk's terms, in order (a checkpoint written before the
+            terms were saved holds only the mean and the variance of the cost).
+        compiled: `function` is compiled already (a start's slot of a `BatchedObjective`):
+            it is called as it is, and `compile_time` is 0.
     """
 
     def __init__(
@@ -77,6 +84,8 @@ class Evaluator:
         entry_names: Sequence[str] = (),
         *,
         fingerprint: Mapping[str, Any] | None = None,
+        terms: Sequence[str] = ("mean", "variance"),
+        compiled: bool = False,
     ) -> None:
         self._phis_for_step = phis_for_step
         self._dtype = example_design.dtype
@@ -84,18 +93,22 @@ class Evaluator:
         self._checkpoint = Path(checkpoint) if checkpoint is not None else None
         self._diagnose = diagnose
         self._entry_names = tuple(entry_names)
+        self.terms = tuple(terms)
         self.iteration = 0
         self.log: list[Evaluation] = []
         self.replay: list[Evaluation] = []
         self.replayed_seconds = 0.0
         """What the evaluations replayed from a checkpoint took when they were first made."""
         self.started = time.perf_counter()
-        phis = phis_for_step(0)
         start = time.perf_counter()
-        self._compiled = jax.jit(function).lower(jnp.asarray(example_design), phis).compile()
-        self.compile_time = time.perf_counter() - start
+        self._compiled = (
+            function
+            if compiled
+            else jax.jit(function).lower(jnp.asarray(example_design), phis_for_step(0)).compile()
+        )
+        self.compile_time = time.perf_counter() - start if not compiled else 0.0
         if self._checkpoint is not None and self._checkpoint.exists():
-            self.replay = _load_log(self._checkpoint, self._settings)
+            self.replay = _load_log(self._checkpoint, self._settings, self.terms)
             logger.info("resuming from %s: %d evaluations to replay", checkpoint, len(self.replay))
 
     def __call__(self, flat: np.ndarray, step: int = 0) -> Evaluation:
@@ -115,17 +128,19 @@ class Evaluator:
         phis = self._phis_for_step(step)
         design = jnp.asarray(flat.astype(self._dtype))
         start = time.perf_counter()
-        value, grad, (mean, variance, costs) = self._compiled(design, phis)
+        value, grad, parts = self._compiled(design, phis)
         evaluation = Evaluation(
             design=flat,
             objective=float(value),
-            mean=float(mean),
-            variance=float(variance),
+            mean=float(parts.mean),
+            variance=float(parts.variance),
             gradient=np.asarray(grad, dtype=np.float64),
             seconds=time.perf_counter() - start,
+            terms=tuple(float(term) for term in np.asarray(parts.terms)),
         )
         if not (np.isfinite(evaluation.objective) and np.all(np.isfinite(evaluation.gradient))):
-            self._raise_nonfinite(flat, design, phis, np.asarray(costs), evaluation)
+            values = {name: np.asarray(vector) for name, vector in parts.values.items()}
+            self._raise_nonfinite(flat, design, phis, values, evaluation)
         self.log.append(evaluation)
         return evaluation
 
@@ -155,7 +170,7 @@ class Evaluator:
             settings=np.array(json.dumps(self._settings, sort_keys=True)),
             designs=np.stack([e.design for e in self.log]),
             gradients=np.stack([e.gradient for e in self.log]),
-            scalars=np.array([[e.objective, e.mean, e.variance] for e in self.log]),
+            scalars=np.array([[e.objective, e.mean, e.variance, *e.terms] for e in self.log]),
             seconds=np.array([e.seconds for e in self.log]),
         )
 
@@ -164,13 +179,20 @@ class Evaluator:
         flat: np.ndarray,
         design: jax.Array,
         phis: Exogenous,
-        costs: np.ndarray,
+        values: Mapping[str, np.ndarray],
         evaluation: Evaluation,
     ) -> None:
         names = self._entry_names or tuple(f"theta[{i}]" for i in range(flat.size))
-        samples = np.flatnonzero(~np.isfinite(costs))
-        if samples.size:
-            what = f"the cost is non-finite for {samples.size} samples"
+        # The cost first, then the other metrics the risk reads: the first non-finite one.
+        bad_metrics = [
+            (name, np.flatnonzero(~np.isfinite(values[name])))
+            for name in sorted(values, key=lambda name: (name != "cost", name))
+        ]
+        bad_metrics = [(name, where) for name, where in bad_metrics if where.size]
+        if bad_metrics:
+            metric, samples = bad_metrics[0]
+            label = "the cost" if metric == "cost" else f"the metric {metric!r}"
+            what = f"{label} is non-finite for {samples.size} samples"
         else:
             bad = ~np.isfinite(np.asarray(self._diagnose(design, phis)))
             samples = np.flatnonzero(bad.any(axis=1))
@@ -187,7 +209,7 @@ class Evaluator:
             )
             what += f" ({listed}); the first ones' draws: {draws}"
         else:
-            what = "every sample's cost and gradient are finite, their mean or variance is not"
+            what = "every sample's metrics and gradient are finite, the risk of the batch is not"
         self.save()
         raise NonFiniteObjectiveError(
             f"non-finite objective at iteration {self.iteration} (evaluation {len(self.log)}): "
@@ -198,7 +220,7 @@ class Evaluator:
         )
 
 
-def _load_log(path: Path, settings: dict[str, Any]) -> list[Evaluation]:
+def _load_log(path: Path, settings: dict[str, Any], terms: Sequence[str]) -> list[Evaluation]:
     try:
         with np.load(path) as data:
             saved = json.loads(str(data["settings"]))
@@ -228,7 +250,24 @@ def _load_log(path: Path, settings: dict[str, Any]) -> list[Evaluation]:
             f"checkpoint {path} belongs to another run ({what}); "
             "use another checkpoint path or delete it"
         )
+    if scalars.shape[1] == 3 and scalars.shape[1] != 3 + len(terms):
+        # Saved before the terms were: its risk was mean + weight * variance of the cost.
+        columns = {"mean": 1, "variance": 2}
+        scalars = np.concatenate([scalars, scalars[:, [columns[t] for t in terms]]], axis=1)
+    if scalars.shape[1] != 3 + len(terms):
+        raise ValueError(
+            f"checkpoint {path} holds {scalars.shape[1] - 3} risk terms where this run has "
+            f"{len(terms)} ({', '.join(terms)}); delete it to start afresh"
+        )
     return [
-        Evaluation(design=d, objective=s[0], mean=s[1], variance=s[2], gradient=g, seconds=t)
+        Evaluation(
+            design=d,
+            objective=s[0],
+            mean=s[1],
+            variance=s[2],
+            gradient=g,
+            seconds=t,
+            terms=tuple(float(value) for value in s[3:]),
+        )
         for d, g, s, t in zip(designs, gradients, scalars, seconds, strict=True)
     ]

@@ -3,8 +3,8 @@
 `assay.optimize` does the work every method shares (drawing the sample set, compiling the
 objective, the evaluation log and checkpoint, the history, the result) and hands a `Method` the
 rest: the iterations. Each method lives in a file of its own (`lbfgsb.py`, `slsqp.py`,
-`trust_constr.py`, `adam.py`); a new back-end is one more frozen dataclass that subclasses
-`Method`.
+`trust_constr.py`, `adam.py`, `cmaes.py`); a new back-end is one more frozen dataclass that
+subclasses `Method`.
 """
 
 from __future__ import annotations

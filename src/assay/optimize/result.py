@@ -66,7 +66,20 @@ class Outcome:
 
 @dataclasses.dataclass(frozen=True)
 class IterationRecord:
-    """What one iteration reached: handed to callbacks and kept in `OptimizeResult.history`."""
+    """What one iteration reached: handed to callbacks and kept in `OptimizeResult.history`.
+
+    Attributes:
+        iteration: the iteration's number, from 1.
+        objective: the risk at the iteration's design, on the sample set.
+        mean: the mean cost there.
+        variance: the unbiased variance of the cost there.
+        gradient_norm: the Euclidean norm of the objective's gradient.
+        evaluations: objective evaluations so far.
+        elapsed: seconds since the run started (a resumed run's replayed ones included).
+        terms: each term of the risk unweighted, by its text (`{"mean": ..., "variance": ...}`
+            for the default risk).
+        start: which start the iteration belongs to (0: the given design; see `starts`).
+    """
 
     iteration: int
     objective: float
@@ -75,10 +88,31 @@ class IterationRecord:
     gradient_norm: float
     evaluations: int
     elapsed: float
+    terms: dict[str, float] = dataclasses.field(default_factory=dict)
+    start: int = 0
 
     def to_dict(self) -> dict[str, float]:
-        """The record as a flat dict (a row of `history.csv`)."""
-        return dataclasses.asdict(self)
+        """The record as a flat dict (a row of `history.csv`): the fields, then each risk term
+        that is not already a column (the mean and the variance of the cost are).
+
+        Example:
+            >>> terms = {"mean": 2.0, "cvar(0.9)": 4.0}
+            >>> record = IterationRecord(1, 2.5, 2.0, 1.0, 0.1, 3, 0.2, terms)
+            >>> list(record.to_dict())[-2:]
+            ['elapsed', 'cvar(0.9)']
+        """
+        row: dict[str, float] = {
+            field.name: getattr(self, field.name)
+            for field in dataclasses.fields(self)
+            if field.name not in ("terms", "start")
+        }
+        row.update({name: value for name, value in self.terms.items() if name not in _COLUMNS})
+        return row
+
+
+_COLUMNS = ("mean", "variance")
+"""The risk terms that `IterationRecord` has as fields of its own: the mean and the variance of
+the cost."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,7 +121,7 @@ class OptimizeResult:
 
     Attributes:
         design: the optimized design, with the structure of the initial one.
-        objective: mean + variance_weight * variance at `design`, on the optimization's samples.
+        objective: the risk (`risk`) at `design`, on the optimization's samples.
         mean: mean cost at `design`.
         variance: unbiased variance of the cost at `design`.
         initial_objective: the objective at the initial design.
@@ -105,7 +139,16 @@ class OptimizeResult:
         method: the name of the method that ran (`"L-BFGS-B"`, `"adam"`, ...); its options are
             in `settings`.
         gradient: "ad" or "fd".
-        settings: samples, variance weight and the other options the run used.
+        settings: samples, risk and the other options the run used.
+        risk: the text of the risk minimized (`assay.risk.parse_risk` reads it back).
+        terms: each term of the risk unweighted at `design`, by its text.
+        initial_terms: the same at the initial design.
+        held_out: for a risk with a CVaR term, `{"initial": ..., "optimized": ...}`, each the
+            objective and the terms on a held-out sample set of the same size (None otherwise):
+            a tail term much lower in-sample than held out has fitted the sample set.
+        starts: with `optimize(starts=K)`, every start's own result (start 0 from the given
+            design), each with empty `starts`; this result is the best one's, with the given
+            design's initial figures. Empty for a single start.
     """
 
     design: Design
@@ -125,4 +168,9 @@ class OptimizeResult:
     run_time: float
     method: str
     gradient: str
-    settings: dict[str, Any] = dataclasses.field(default_factory=dict)
+    settings: dict[str, Any]
+    risk: str
+    terms: dict[str, float]
+    initial_terms: dict[str, float]
+    held_out: dict[str, dict[str, float]] | None
+    starts: tuple[OptimizeResult, ...]

@@ -88,6 +88,10 @@ def render_report(run_dir: str | os.PathLike[str], *, load_case: bool = True) ->
         ("summary", "Summary", _summary_section(run)),
         ("problem", "Problem", _problem_section(run)),
         ("optimization", "Optimization", _optimization_section(run)),
+    ]
+    if (run.summary or {}).get("candidates"):
+        sections.append(("candidates", "Candidates", _candidates_section(run)))
+    sections += [
         ("designs", "Initial and optimized designs", _designs_section(run)),
         ("figures", "Figures of the case", _figures_section(run)),
         ("certificates", "Certificates", _certificates_section(run)),
@@ -137,6 +141,8 @@ class _Run:
             (
                 p.name[len("certificate-") : -len(".json")]
                 for p in folder.glob("certificate-*.json")
+                # A run's screening certificates: its summary lists them (`_candidates_section`).
+                if not p.name.startswith("certificate-candidate-")
             ),
             key=lambda label: (_ORDER.index(label) if label in _ORDER else len(_ORDER), label),
         )
@@ -519,19 +525,35 @@ def _optimization_section(run: _Run) -> str:
     if record is None:
         return _note("No optimize.json in this run directory.")
     initial, optimized = record.get("initial") or {}, record.get("optimized") or {}
+    risk = record.get("risk")
     # The summary's table already gives the mean and variance of each design.
-    columns = [("objective", "objective")]
+    columns = [("objective", f"objective: {risk}" if risk else "objective")]
     if not all(k in ((run.summary or {}).get("optimized") or {}) for k in ("mean", "variance")):
         columns += [("mean", "mean cost"), ("variance", "variance")]
-    parts.append(
-        _table(
-            ["", *(title for _, title in columns)],
-            [
-                (label, *(values.get(key) for key, _ in columns))
-                for label, values in (("initial", initial), ("optimized", optimized))
-            ],
-        )
+    terms = [name for name in optimized.get("terms") or {} if name not in ("mean", "variance")]
+    rows = [
+        (label, *(values.get(key) for key, _ in columns), *_terms(values, terms))
+        for label, values in (("initial", initial), ("optimized", optimized))
+    ]
+    held_out = record.get("held_out")
+    if isinstance(held_out, Mapping):
+        for label in ("initial", "optimized"):
+            values = held_out.get(label) or {}
+            rows.append(
+                (
+                    f"{label}, held out",
+                    *(values.get(key) for key, _ in columns),
+                    *(values.get(name) for name in terms),
+                )
+            )
+    caption = (
+        "The risk minimized and its terms on the optimization's sample set and, for a risk "
+        "with a tail, on a held-out sample set of the same size: a tail much lower in sample "
+        "than held out has fitted the sample set."
+        if held_out
+        else None
     )
+    parts.append(_table(["", *(title for _, title in columns), *terms], rows, caption=caption))
     timings = record.get("timings") or {}
     settings = dict(record.get("settings") or {})
     for shown in ("initial_design", "key", "method", "gradient"):  # shown above or elsewhere
@@ -555,7 +577,7 @@ def _optimization_section(run: _Run) -> str:
         if run.history["iteration"].size:
             parts.append(
                 _figure(
-                    _history_png(run.history, initial),
+                    _history_png(run.history, initial, risk),
                     "objective, mean and variance of the cost against iteration "
                     "(iteration 0 is the initial design)",
                 )
@@ -565,7 +587,65 @@ def _optimization_section(run: _Run) -> str:
     return "\n".join(parts)
 
 
-def _history_png(history: Mapping[str, np.ndarray], initial: Mapping[str, Any]) -> bytes:
+_CANDIDATE_ENTRIES_SHOWN = 6
+"""The design entries a candidate's row names; a larger design's row ends with its size."""
+
+
+def _candidates_section(run: _Run) -> str:
+    """The optima screened by a certificate each (`assay run --candidates`), the winner marked."""
+    candidates = (run.summary or {}).get("candidates") or []
+    metric = (run.summary or {}).get("metric", "cost")
+    rows = []
+    for candidate in candidates:
+        flat = np.asarray(candidate.get("design") or [], dtype=np.float64).ravel()
+        names = run.parameter_names(flat.size)
+        shown = ", ".join(
+            f"{name} = {_num(float(value))}"
+            for name, value in list(zip(names, flat, strict=True))[:_CANDIDATE_ENTRIES_SHOWN]
+        )
+        if flat.size > _CANDIDATE_ENTRIES_SHOWN:
+            shown += f", … ({flat.size} entries)"
+        rows.append(
+            (
+                candidate.get("start"),
+                _Raw(f"<code>{_e(shown)}</code>"),
+                candidate.get("status"),
+                candidate.get("objective"),
+                candidate.get("mean"),
+                candidate.get("variance"),
+                candidate.get("bound"),
+                _Raw("<b>winner</b>") if candidate.get("winner") else "",
+            )
+        )
+    first = candidates[0]
+    caption = (
+        f"The best distinct optima of the starts by objective, each certified with a screening "
+        f"certificate of {first.get('blocks')} blocks of {first.get('block_size')} runs (no "
+        "held-out blocks) on draws of their own; the lowest screened bound is the optimized "
+        "design, certified in full below."
+    )
+    header = [
+        "start",
+        "design",
+        "status",
+        "objective",
+        "mean cost",
+        "variance",
+        f"screened bound on {metric}",
+        "",
+    ]
+    return _table(header, rows, caption=caption)
+
+
+def _terms(values: Mapping[str, Any], names: list[str]) -> list[Any]:
+    """The values of the risk terms `names` in an optimize.json entry (None where absent)."""
+    terms = values.get("terms") or {}
+    return [terms.get(name) for name in names]
+
+
+def _history_png(
+    history: Mapping[str, np.ndarray], initial: Mapping[str, Any], risk: str | None
+) -> bytes:
     from matplotlib.figure import Figure
 
     iterations = history["iteration"]
@@ -578,7 +658,12 @@ def _history_png(history: Mapping[str, np.ndarray], initial: Mapping[str, Any]) 
         }
     figure = Figure(figsize=(7.0, 4.8), layout="constrained")
     top, bottom = figure.subplots(2, 1, sharex=True)
-    top.plot(iterations, series["objective"], marker="o", label="objective (mean + λ variance)")
+    top.plot(
+        iterations,
+        series["objective"],
+        marker="o",
+        label=f"objective ({risk or 'mean + λ variance'})",
+    )
     top.plot(iterations, series["mean"], marker=".", linestyle="--", label="mean cost")
     top.set_ylabel("cost")
     top.legend(loc="upper right", fontsize="small")
@@ -936,6 +1021,7 @@ def _ablation_section(ablation: Any) -> str:
     columns = [
         ("run", "run"),
         ("gradient", "gradient"),
+        ("risk", "risk"),
         ("variance_weight", "λ"),
         ("mean", "mean cost"),
         ("variance", "variance"),
@@ -950,7 +1036,8 @@ def _ablation_section(ablation: Any) -> str:
             [row.get(key) if isinstance(row, Mapping) else None for key, _ in columns]
             for row in rows
         ],
-        caption="The same sample set re-solved with finite differences and with λ = 0.",
+        caption="The same sample set re-solved with finite differences and with the mean "
+        "alone (λ = 0).",
     )
 
 
