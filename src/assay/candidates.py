@@ -28,7 +28,7 @@ from jax.flatten_util import ravel_pytree
 
 from assay._types import Key
 from assay.certify.certificate import Certificate, certify
-from assay.optimize.result import OptimizeResult
+from assay.optimize.result import OptimizeResult, start_as_run
 from assay.problem import DesignProblem
 
 logger = logging.getLogger(__name__)
@@ -288,12 +288,9 @@ def winning_result(
     if not 0 <= start < len(result.starts):
         raise ValueError(f"start must be in 0..{len(result.starts) - 1}, got {start}")
     chosen = result.starts[start]
-    return dataclasses.replace(
-        chosen,
-        initial_objective=result.initial_objective,
-        initial_mean=result.initial_mean,
-        initial_variance=result.initial_variance,
-        initial_terms=result.initial_terms,
+    return start_as_run(
+        result.starts,
+        start,
         message=(
             f"start {start} of {len(result.starts)} has the lowest screened bound: {chosen.message}"
         ),
@@ -301,5 +298,4 @@ def winning_result(
         run_time=result.run_time,
         settings=result.settings,
         held_out=held_out,
-        starts=result.starts,
     )

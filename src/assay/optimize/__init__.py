@@ -26,7 +26,13 @@ from assay.optimize.cmaes import CMAES
 from assay.optimize.evaluator import Evaluator, NonFiniteObjectiveError
 from assay.optimize.lbfgsb import LBFGSB
 from assay.optimize.method import Method, Minimization
-from assay.optimize.result import IterationRecord, OptimizeResult, Outcome, Status
+from assay.optimize.result import (
+    IterationRecord,
+    OptimizeResult,
+    Outcome,
+    Status,
+    start_as_run,
+)
 from assay.optimize.slsqp import SLSQP
 from assay.optimize.starts import STARTS_FOLD, BatchedObjective, start_designs
 from assay.optimize.trust_constr import TrustConstr
@@ -397,14 +403,10 @@ def _best_of_starts(
     results = [future.result() for future in futures]  # raises the first start's error
     index = min(range(len(results)), key=lambda k: results[k].objective)
     best = results[index]
-    given = results[0]
     interrupted = any(result.status is Status.INTERRUPTED for result in results)
-    return dataclasses.replace(
-        best,
-        initial_objective=given.initial_objective,
-        initial_mean=given.initial_mean,
-        initial_variance=given.initial_variance,
-        initial_terms=given.initial_terms,
+    return start_as_run(
+        tuple(results),
+        index,
         status=Status.INTERRUPTED if interrupted else best.status,
         success=best.success and not interrupted,
         message=(
@@ -414,7 +416,6 @@ def _best_of_starts(
         compile_time=batch.compile_time,
         # Every start's clock began with the call (and counts what it replayed).
         run_time=max(result.run_time for result in results),
-        starts=tuple(results),
     )
 
 

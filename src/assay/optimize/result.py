@@ -174,3 +174,29 @@ class OptimizeResult:
     initial_terms: dict[str, float]
     held_out: dict[str, dict[str, float]] | None
     starts: tuple[OptimizeResult, ...]
+
+
+def start_as_run(starts: tuple[OptimizeResult, ...], index: int, **run: Any) -> OptimizeResult:
+    """Start `index`'s result as the result of the whole multi-start run.
+
+    The design and what describes it (objective, mean, variance, terms, status, iterations,
+    history) are the start's; the initial figures are the given design's (start 0's); `starts`
+    holds every start; `run` sets the run's own fields (its message, times, settings).
+
+    Example:
+        >>> import dataclasses
+        >>> result = assay.optimize(toy_problem, key=jax.random.key(0), samples=8, starts=2)
+        >>> run = start_as_run(result.starts, 1, message="start 1")
+        >>> run.objective == result.starts[1].objective, run.initial_mean == result.initial_mean
+        (True, True)
+    """
+    given = starts[0]
+    return dataclasses.replace(
+        starts[index],
+        initial_objective=given.initial_objective,
+        initial_mean=given.initial_mean,
+        initial_variance=given.initial_variance,
+        initial_terms=given.initial_terms,
+        starts=starts,
+        **run,
+    )
