@@ -33,6 +33,7 @@ from assay.fingerprint import (
     problem_fingerprint,
     x64_hint,
 )
+from assay.objective import ObjectiveTerms
 from assay.optimize.evaluator import Evaluator
 from assay.problem import DesignProblem
 from assay.runs import load_design, read_design, save_design
@@ -442,7 +443,9 @@ def test_files_that_are_not_design_files_are_refused(tmp_path):
 
 def evaluator(path, fingerprint):
     def function(flat, phis):
-        return jnp.sum(flat**2), 2.0 * flat, (jnp.sum(flat**2), 0.0, phis["a"])
+        value, zero = jnp.sum(flat**2), jnp.zeros(())
+        terms = ObjectiveTerms(value, zero, jnp.stack([value, zero]), {"cost": phis["a"]})
+        return value, 2.0 * flat, terms
 
     return Evaluator(
         function,
