@@ -32,6 +32,7 @@ of tail terms estimated from few runs are in docs/risk.md.
 
 from __future__ import annotations
 
+import abc
 import math
 import numbers
 import re
@@ -82,7 +83,7 @@ def _check_metric(metric: object) -> str:
     return metric
 
 
-class Term:
+class Term(abc.ABC):
     """One term of a risk measure: a function of the N per-run values of one metric.
 
     The terms are `Mean`, `Variance` and `CVaR`; each is a frozen dataclass with a `metric`
@@ -97,9 +98,9 @@ class Term:
     metric: str
     _order: ClassVar[int]
 
+    @abc.abstractmethod
     def __call__(self, values: Vector) -> Scalar:
         """The term's value on the per-run values of its metric, a vector of shape (N,)."""
-        raise NotImplementedError
 
     def _key(self) -> tuple[int, bool, str, float, float]:
         """The canonical order of terms: means, variances, CVaRs; the cost first in each."""

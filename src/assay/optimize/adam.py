@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from typing import Any, ClassVar
 
 import jax
@@ -12,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from assay.optimize.method import Method, Minimization
+from assay.optimize.method import Method, Minimization, is_positive_number
 from assay.optimize.result import Outcome, Status
 
 
@@ -48,12 +46,7 @@ class Adam(Method):
 
     def __post_init__(self) -> None:
         rate = self.learning_rate
-        if not (
-            isinstance(rate, numbers.Real)
-            and not isinstance(rate, bool)
-            and math.isfinite(rate)
-            and rate > 0
-        ):
+        if not is_positive_number(rate):
             raise ValueError(f"learning_rate must be a finite number > 0, got {rate!r}")
         if not isinstance(self.resample, bool | np.bool_):
             raise ValueError(

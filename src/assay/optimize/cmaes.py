@@ -9,15 +9,13 @@ log and the checkpoint like any other method's designs.
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from typing import Any, ClassVar, Literal
 
 import cmaes
 import numpy as np
 
 from assay.optimize.lbfgsb import LBFGSB
-from assay.optimize.method import Method, Minimization
+from assay.optimize.method import Method, Minimization, is_positive_number
 from assay.optimize.result import Outcome, Status
 from assay.optimize.scipy import automatic_scale
 
@@ -90,12 +88,7 @@ class CMAES(Method):
                 f"(CMA-ES recombines the best half of each generation), got {population!r}"
             )
         sigma = self.sigma
-        if not (
-            isinstance(sigma, numbers.Real)
-            and not isinstance(sigma, bool)
-            and math.isfinite(sigma)
-            and sigma > 0
-        ):
+        if not is_positive_number(sigma):
             raise ValueError(
                 f"sigma must be a finite number > 0 (the initial step, in typical sizes), "
                 f"got {sigma!r}"

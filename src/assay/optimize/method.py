@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import math
+import numbers
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -49,6 +51,19 @@ class Minimization:
     constraints: Constraints | None
     max_iterations: int
     on_iteration: OnIteration
+
+
+def is_positive_number(value: object) -> bool:
+    """Whether a method's option is a finite real number > 0 (a bool is not a number here).
+
+    Example:
+        >>> is_positive_number(0.05), is_positive_number(0), is_positive_number(True)
+        (True, False, False)
+    """
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return False
+    number = float(value)
+    return math.isfinite(number) and number > 0
 
 
 class Method(abc.ABC):

@@ -7,8 +7,6 @@ what is theirs: how SciPy takes their constraints and how their failures read.
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 import warnings
 from collections.abc import Callable
 from typing import Any, ClassVar, Literal
@@ -17,7 +15,7 @@ import numpy as np
 import scipy.optimize
 
 from assay.optimize.evaluator import Evaluator
-from assay.optimize.method import Method, Minimization
+from assay.optimize.method import Method, Minimization, is_positive_number
 from assay.optimize.result import Outcome, Status
 
 SCALES = ("auto", None)
@@ -52,12 +50,7 @@ class SciPyMethod(Method):
 
     def __post_init__(self) -> None:
         tolerance = self.tolerance
-        if tolerance is not None and not (
-            isinstance(tolerance, numbers.Real)
-            and not isinstance(tolerance, bool)
-            and math.isfinite(tolerance)
-            and tolerance > 0
-        ):
+        if tolerance is not None and not is_positive_number(tolerance):
             raise ValueError(
                 f"tolerance must be None (the method's default) or a finite number > 0, "
                 f"got {tolerance!r}"

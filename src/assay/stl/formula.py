@@ -8,6 +8,7 @@ printed (`str`) in the text syntax that `assay.stl.parse` reads back.
 
 from __future__ import annotations
 
+import abc
 import numbers
 import re
 from dataclasses import dataclass, field
@@ -89,7 +90,7 @@ class Interval:
 UNBOUNDED = Interval(0.0, None)
 
 
-class Formula:
+class Formula(abc.ABC):
     """The base of every STL formula: combine formulas with `&` (and), `|` (or), `~` (not).
 
     Every formula has `signals` (the names it reads), `horizon` (how far ahead of t = 0 it
@@ -113,9 +114,9 @@ class Formula:
         return frozenset().union(*(child.signals for child in self.children_of()))
 
     @property
+    @abc.abstractmethod
     def horizon(self) -> float | None:
         """How far ahead of t = 0 the formula looks (time units); None if unbounded."""
-        raise NotImplementedError
 
     @property
     def temporal(self) -> bool:
