@@ -105,4 +105,4 @@ def test_the_readme_stays_short():
     # Issue #14: the README is the entry point (what assay is, set-up, the example, the main
     # result, the commands, pointers); long discussions belong in docs/.
     lines = (ROOT / "README.md").read_text(encoding="utf-8").count("\n")
-    assert lines <= 320, f"README.md has {lines} lines; move discussions into docs/ (<= 320)"
+    assert lines <= 300, f"README.md has {lines} lines; move discussions into docs/ (<= 300)"
