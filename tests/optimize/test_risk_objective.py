@@ -1,5 +1,7 @@
 """The optimizer minimizes a risk (`assay.risk`): exact optima, every method, history, resume."""
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -96,12 +98,17 @@ def test_a_tail_is_also_measured_on_held_out_draws(key):
     assert result.held_out["optimized"]["cvar(0.95)"] != result.terms["cvar(0.95)"]
 
 
-def test_history_keeps_each_term_per_iteration(key):
+def test_history_keeps_each_term_per_iteration(key, caplog):
     problem = linear_noise_problem()
-    result = assay.optimize(
-        problem, key=key, samples=128, risk=mean() + 0.1 * variance() + cvar(0.9, "exposure")
-    )
+    with caplog.at_level(logging.INFO, logger="assay.optimize"):
+        result = assay.optimize(
+            problem, key=key, samples=128, risk=mean() + 0.1 * variance() + cvar(0.9, "exposure")
+        )
     assert result.history
+    last = result.history[-1]
+    tail = last.terms["cvar(0.9, exposure)"]
+    assert f"iteration {last.iteration}: " in caplog.text
+    assert f"variance {last.variance:.6g}, cvar(0.9, exposure) {tail:.6g})" in caplog.text
     for record in result.history:
         assert list(record.terms) == ["mean", "variance", "cvar(0.9, exposure)"]
         assert record.terms["mean"] == record.mean

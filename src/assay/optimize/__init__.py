@@ -69,6 +69,21 @@ _RECORDED_OPTIONS: dict[str, Any] = {
 """The method options every run records in `settings` (and so in its checkpoint and
 `optimize.json`), with these values where the method does not take them."""
 
+
+def _tail_terms_text(terms: dict[str, float]) -> str:
+    """The risk's terms beyond the cost's mean and variance, for an iteration's log line.
+
+    Example:
+        >>> _tail_terms_text({"mean": 1.0, "variance": 0.5, "cvar(0.99, cost)": 2.25})
+        ', cvar(0.99, cost) 2.25'
+        >>> _tail_terms_text({"mean": 1.0, "variance": 0.5})
+        ''
+    """
+    return "".join(
+        f", {name} {value:.6g}" for name, value in terms.items() if name not in ("mean", "variance")
+    )
+
+
 HELD_OUT_FOLD = 2**32 - 1
 """What the held-out sample set folds into the optimization's key (`fold_in(key, HELD_OUT_FOLD)`).
 Adam's resampling folds in its step numbers, which stay far below it."""
@@ -258,13 +273,14 @@ def optimize(
             evaluator.iteration = len(history)
             evaluator.save()
             logger.info(
-                "%siteration %d: objective %.6g (mean %.6g, variance %.6g), |gradient| %.3g, "
+                "%siteration %d: objective %.6g (mean %.6g, variance %.6g%s), |gradient| %.3g, "
                 "%.1f s",
                 f"start {start}, " if starts > 1 else "",
                 record.iteration,
                 record.objective,
                 record.mean,
                 record.variance,
+                _tail_terms_text(record.terms),
                 record.gradient_norm,
                 record.elapsed,
             )
