@@ -395,11 +395,11 @@ def test_coverage_refuses_bad_settings_before_any_work(capsys, tmp_path, no_work
 
 
 def test_coverage_parents_may_have_spaces_and_default_to_all():
-    from assay.cli import _parents
+    from assay._cli_args import parents
 
     known = ["normal", "gev0", "uniform"]
-    assert _parents(" gev0 , normal,", known) == ["gev0", "normal"]
-    assert _parents(None, known) == sorted(known)
+    assert parents(" gev0 , normal,", known) == ["gev0", "normal"]
+    assert parents(None, known) == sorted(known)
 
 
 # --- fit-gev: which rows are wrong --------------------------------------------------------------

@@ -18,6 +18,11 @@ the same seed, so their optimizations of one problem start from the same sample 
 `fold_in(key(s), i)` (`coverage_key`), as it always has, so stored studies and published
 coverage figures stay reproducible. Parent `i`'s key is then a run's stage `i` key for the same
 seed; a study draws synthetic maxima and is never combined with a run.
+
+Example:
+    >>> stages = [optimization_key, certification_key, screening_key, sensitivity_key, fit_key]
+    >>> len({key_words(stage(0)) for stage in [*stages, figures_key, battery_key]})  # all apart
+    7
 """
 
 from __future__ import annotations
@@ -84,11 +89,8 @@ def screening_key(seed: int) -> jax.Array:
     draws that did not choose it among the candidates (`assay.candidates`).
 
     Example:
-        >>> bool(jnp.all(
-        ...     jax.random.key_data(screening_key(0))
-        ...     != jax.random.key_data(certification_key(0))
-        ... ))
-        True
+        >>> screening_key(0).shape
+        ()
     """
     return _stage(seed, SCREEN)
 
@@ -97,11 +99,8 @@ def sensitivity_key(seed: int) -> jax.Array:
     """The key of a run's sensitivity certificate (`assay run` and `assay sensitivity`).
 
     Example:
-        >>> bool(jnp.all(
-        ...     jax.random.key_data(sensitivity_key(0))
-        ...     != jax.random.key_data(certification_key(0))
-        ... ))
-        True
+        >>> sensitivity_key(0).shape
+        ()
     """
     return _stage(seed, SENSITIVITY)
 

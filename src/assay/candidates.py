@@ -236,7 +236,7 @@ def screen_candidates(
             blocks=blocks,
             holdout=holdout,
             store=folder / f"maxima-candidate-{k}.npz",
-            progress=_stage(progress, f"screen start {k}"),
+            progress=stage_progress(progress, f"screen start {k}"),
             **options,
         )
         certificate.save(folder / f"certificate-candidate-{k}.json")
@@ -244,10 +244,18 @@ def screen_candidates(
     return candidates
 
 
-def _stage(
+def stage_progress(
     progress: Callable[[str, int, int], None] | None, stage: str
 ) -> Callable[[int, int], None] | None:
-    """`progress(done, total)` of one certificate, as `progress(stage, done, total)`."""
+    """The `progress(done, total)` of one certificate that reports to a run's
+    `progress(stage, done, total)` as `stage` (None without one).
+
+    Example:
+        >>> seen = []
+        >>> stage_progress(lambda *report: seen.append(report), "screen start 2")(5, 10)
+        >>> seen, stage_progress(None, "certify initial")
+        ([('screen start 2', 5, 10)], None)
+    """
     if progress is None:
         return None
     return lambda done, total: progress(stage, done, total)

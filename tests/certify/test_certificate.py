@@ -14,6 +14,7 @@ import pytest
 import scipy.stats
 
 from assay.certify import certificate as certificate_module
+from assay.certify import from_maxima
 from assay.certify.certificate import RULES, Certificate, certify, sensitivity
 from assay.certify.fit_methods import MLE, Bayes
 from assay.certify.gev import fit_gev
@@ -265,6 +266,12 @@ def test_bad_arguments():
             certify(problem, DESIGN, **(good | change))
     with pytest.raises(ValueError, match="not exogenous names"):
         sensitivity(problem, DESIGN, vary=["c"], **good)
+    # A misspelled option is named with the public function and the options it takes.
+    for function in (certify, sensitivity):
+        with pytest.raises(TypeError, match=rf"^{function.__name__}\(\) got an unexpected "):
+            function(problem, DESIGN, **good, blokcs=20)
+    with pytest.raises(TypeError, match=r"^block_maxima\(\) .* 'holdout'"):
+        block_maxima(problem, DESIGN, key=jax.random.key(0), blocks=2, block_size=5, holdout=5)
 
 
 def test_constant_maxima_state_the_order_statistic_or_no_bound():
@@ -298,7 +305,7 @@ def test_a_bayesian_fit_gets_a_key_derived_from_the_certificate_key(
         seen.update(method=method, key=key, options=options)
         return fit_gev(data, "mle")  # NUTS itself is tested with gev.py
 
-    monkeypatch.setattr(certificate_module, "fit_gev", spy)
+    monkeypatch.setattr(from_maxima, "fit_gev", spy)
     result = certify(
         simple_problem(),
         DESIGN,

@@ -17,12 +17,12 @@ from assay.certify.diagnostics import (
     ADTest,
     GEVDiagnostics,
     Stability,
-    _ad_pvalue,
-    _doubled,
     anderson_darling,
     block_size_stability,
     gev_diagnostics,
 )
+from assay.certify.diagnostics_anderson_darling import _ad_pvalue
+from assay.certify.diagnostics_block_size import _doubled
 from assay.certify.gev import fit_gev, gev_quantile, gev_sample
 
 TRUE = (0.0, 1.0, -0.1)

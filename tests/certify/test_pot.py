@@ -17,7 +17,7 @@ import scipy.special
 import scipy.stats
 from matplotlib.figure import Figure
 
-from assay.certify import pot
+from assay.certify import pot_gpd
 from assay.certify.pot import (
     POTFit,
     fit_pot,
@@ -300,11 +300,11 @@ def test_irregular_fit_is_flagged():
 
 def test_compiles_once_per_bucket():
     fit_pot(draw(exponential, seed=10), block_size=100).bound()
-    sizes = (pot._gpd_vg._cache_size(), pot._profile_vg._cache_size())
+    sizes = (pot_gpd._gpd_vg._cache_size(), pot_gpd._profile_vg._cache_size())
     fit_pot(draw(exponential, seed=11), block_size=100).bound()
     fit_pot(draw(exponential, seed=11), block_size=100).bound()
-    assert pot._gpd_vg._cache_size() == sizes[0]
-    assert pot._profile_vg._cache_size() == sizes[1]
+    assert pot_gpd._gpd_vg._cache_size() == sizes[0]
+    assert pot_gpd._profile_vg._cache_size() == sizes[1]
 
 
 # ------------------------------------------------------------------ bound

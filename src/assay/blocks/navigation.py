@@ -252,25 +252,19 @@ def _check_smoothing(smoothing: float) -> None:
 
 
 def navigation_value(
-    position: Vector,
-    centers: Float[ArrayLike, "m 2"],
-    radius: float,
-    goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
-    attraction: float = 2.0,
-    barrier: float = 0.05,
-    clearance_min: float = 0.005,
-    smoothing: float = 0.0,
+    position: Vector, centers: Float[ArrayLike, "m 2"], radius: float, **field: Any
 ) -> Float[Array, ""]:
     """V(p) = attraction |p - goal|^2 + barrier / max(min_i |p - o_i|^2 - r^2, clearance_min).
+
+    The field's other parameters (`goal`, `attraction`, `barrier`, `clearance_min`,
+    `smoothing`) are those of `navigation_value_and_gradient`, with its defaults.
 
     Example:
         >>> import jax.numpy as jnp
         >>> float(navigation_value(jnp.array([1.0, 0.0]), jnp.array([[3.0, 0.0]]), 1.0))
         2.0166...
     """
-    return navigation_value_and_gradient(
-        position, centers, radius, goal, attraction, barrier, clearance_min, smoothing
-    )[0]
+    return navigation_value_and_gradient(position, centers, radius, **field)[0]
 
 
 def navigation_value_and_gradient(
@@ -319,22 +313,13 @@ def navigation_value_and_gradient(
 
 
 def navigation_gradient(
-    position: Vector,
-    centers: Float[ArrayLike, "m 2"],
-    radius: float,
-    goal: Float[ArrayLike, "2"] | tuple[float, float] = (0.0, 0.0),
-    attraction: float = 2.0,
-    barrier: float = 0.05,
-    clearance_min: float = 0.005,
-    smoothing: float = 0.0,
+    position: Vector, centers: Float[ArrayLike, "m 2"], radius: float, **field: Any
 ) -> Vector:
-    """∇V(p), as in `navigation_value_and_gradient`.
+    """∇V(p), in the form of `position`; the field as in `navigation_value_and_gradient`.
 
     Example:
         >>> import jax.numpy as jnp
         >>> navigation_gradient(jnp.array([1.0, 0.0]), jnp.array([[5.0, 5.0]]), 0.1).shape
         (2,)
     """
-    return navigation_value_and_gradient(
-        position, centers, radius, goal, attraction, barrier, clearance_min, smoothing
-    )[1]
+    return navigation_value_and_gradient(position, centers, radius, **field)[1]

@@ -44,6 +44,11 @@ def _bernstein(degree: int, s: Array) -> Array:
     return jnp.asarray(binomial, powers.dtype) * powers
 
 
+def _curve(points: Array, s: ArrayLike) -> Array:
+    """Σ P_i b_{i, n}(s) for the n + 1 points given (unchecked)."""
+    return _bernstein(points.shape[0] - 1, jnp.asarray(s)) @ points
+
+
 def bezier(points: Float[Array, "k d"], s: Float[ArrayLike, ""]) -> Float[Array, " d"]:
     """The Bezier curve through control points `points` at parameter s in [0, 1].
 
@@ -52,21 +57,18 @@ def bezier(points: Float[Array, "k d"], s: Float[ArrayLike, ""]) -> Float[Array,
         >>> bezier(points, 0.5)
         Array([1. , 0.5], dtype=float64)
     """
-    points = _check_points(points)
-    return _bernstein(points.shape[0] - 1, jnp.asarray(s)) @ points
+    return _curve(_check_points(points), s)
 
 
 def bezier_velocity(points: Float[Array, "k d"], s: Float[ArrayLike, ""]) -> Float[Array, " d"]:
-    """dB/ds: n Σ (P_{i+1} - P_i) b_{i, n-1}(s).
+    """dB/ds = n Σ (P_{i+1} - P_i) b_{i, n-1}(s): n times the curve of the differences.
 
     Example:
-        >>> points = jnp.array([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0]])
-        >>> bezier_velocity(points, 0.0)
+        >>> bezier_velocity(jnp.array([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0]]), 0.0)  # 2 (P_1 - P_0)
         Array([2., 2.], dtype=float64)
     """
-    points = _check_points(points)
-    degree = points.shape[0] - 1
-    return degree * (_bernstein(degree - 1, jnp.asarray(s)) @ (points[1:] - points[:-1]))
+    differences = jnp.diff(_check_points(points), axis=0)
+    return differences.shape[0] * _curve(differences, s)
 
 
 def quadratic_path(

@@ -121,9 +121,14 @@ def load_problem(spec: str, **options: Any) -> DesignProblem:
 
 
 def certified_metric(
-    spec: str, given: str | None = None, problem: DesignProblem | None = None
+    spec: str,
+    given: str | None = None,
+    problem: DesignProblem | None = None,
+    *,
+    requirement: str | None = None,
 ) -> str:
-    """The metric certified for a case: `given`, else the case's `certify_metric`, else "cost".
+    """The metric certified for a case: `given`, else "requirement" where a requirement is
+    given, else the case's `certify_metric`, else "cost".
 
     The one rule for every command that certifies (`assay run`, `assay certify`, `assay
     sensitivity`, whose slopes are of this metric) and for `RunConfig.certified_metric`.
@@ -134,15 +139,22 @@ def certified_metric(
             to the case.
         problem: the case's problem, to check the metric is one of its metrics; `None` does
             not check.
+        requirement: the STL requirement the problem's metric "requirement" is the violation
+            of (`--spec`, `RunConfig.spec`), which a `given` metric overrides; `None`: none.
 
     Raises:
         ValueError: the metric is not one of `problem`'s; the message says whether it was
-            given or is the case's `certify_metric`, and lists the problem's metrics.
+            given (or is the requirement's) or is the case's `certify_metric`, and lists the
+            problem's metrics.
 
     Example:
         >>> certified_metric("agv"), certified_metric("agv", "cost"), certified_metric("toy")
         ('max_estimation_error', 'cost', 'cost')
+        >>> certified_metric("agv", requirement="G(clearance > 0)")
+        'requirement'
     """
+    if given is None and requirement is not None:
+        given = "requirement"
     metric = given if given is not None else load_case(spec).certify_metric or "cost"
     if problem is not None and metric not in problem.metric_functions:
         known = sorted(problem.metric_functions)

@@ -71,7 +71,7 @@ class Case:
             case's own figures of a run; it gets the case options it names.
         run_figure: `run_figure(problem, design, exogenous, **options) -> Figure`, one run
             (its draws, without a batch axis) drawn as a figure, for each worst run of a
-            certificate (`assay.pipeline.write_worst_runs`); it gets the case options it names.
+            certificate (`assay.run_figures.write_worst_runs`); it gets the case options it names.
         design_names: a name per scalar design entry, in flat order, for the problems the
             factory builds (`DesignProblem.design_names`): reports, summaries, design.json and
             printed designs use them. A factory that names its entries itself must give the

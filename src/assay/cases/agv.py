@@ -207,7 +207,7 @@ def _navigation(position: Vector, smoothing: float) -> tuple[Array, Vector]:
 
 @functools.partial(jax.jit, static_argnums=1)
 def _navigation_field(points: Float[Array, "n 2"], smoothing: float) -> Float[Array, " n"]:
-    """V at many points, compiled (the figure's 40,000-point field took 1.2 s op by op)."""
+    """V at many points, compiled (op by op the figure's field is slow: docs/performance.md)."""
     return jax.vmap(lambda p: _navigation(p, smoothing)[0])(points)
 
 
@@ -364,13 +364,14 @@ def simulate(
     initial_state = jnp.asarray(phi["initial_state"], dtype)
     # The scan carries every scalar of the state as its own array (`assay.blocks.entries`):
     # under vmap each is one contiguous vector over the batch, and XLA:CPU fuses the step into
-    # elementwise loops; with (batch, 3) arrays (and libm's sine and cosine) it ran 1.7x slower
-    # forward and 2.6x slower in value and gradient.
+    # elementwise loops; (batch, 3) arrays (and libm's sine and cosine) ran slower forward and
+    # in value and gradient (docs/performance.md).
     carry = initial_carry(tuple(entries.vector(initial_state, 3, "initial_state")))
     columns = tuple(tuple(n[:, i] for i in range(3)) for n in noise)
     # The design's entries are taken out once, before the loop: indexing the (batched) design
     # inside the step made every step's reverse pass pad its gradient contributions back into
-    # the design's shape, which XLA fused into copies of the whole reverse step (20x slower).
+    # the design's shape, which XLA fused into copies of the whole reverse step (much slower:
+    # docs/performance.md).
     design = tuple(entries.vector(theta, 6, "an AGV design [k_p, v_scale, b1x, b1y, b2x, b2y]"))
 
     # Rematerialize each step in the backward pass: saving only the carry (and the selected
@@ -497,11 +498,11 @@ def _step_noise(covariance: np.ndarray, dtype: Any) -> dist.Distribution:
     """Independent N(0, diag(covariance)) noise at each of the STEPS steps, as one event.
 
     Drawn in float32 (`SinglePrecisionNormal`): the 360 noise values of a run dominated the
-    cost of drawing its exogenous parameters, and float32 draws were 3.5x faster.
+    cost of drawing its exogenous parameters, and float32 draws are faster (docs/performance.md).
     """
     std = jnp.broadcast_to(jnp.asarray(np.sqrt(np.diag(covariance)), dtype), (STEPS, 3))
     # Parameters of the full (STEPS, 3) shape rather than `.expand`: numpyro's expanded sample
-    # reshapes the draws, which made them 1.7x slower to draw.
+    # reshapes the draws, which made them slower to draw (docs/performance.md).
     return SinglePrecisionNormal(jnp.zeros((STEPS, 3), dtype), std).to_event(2)
 
 
@@ -572,7 +573,7 @@ def trajectories(
 @functools.partial(jax.jit, static_argnums=2)
 def _batched_simulation(design: Array, phis: Exogenous, flags: Variant) -> AGVTrace:
     """`simulate` over a batch of draws, compiled once per variant and batch shape (figures of
-    the initial and the optimized design share it: 1.2 s of compilation saved per design)."""
+    the initial and the optimized design share it; docs/performance.md says what it saves)."""
     return jax.vmap(lambda phi: simulate(design, phi, flags))(phis)
 
 

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from assay._types import Design, Exogenous, Key
 from assay.blocks import contact, networks, paths, rigid
@@ -170,6 +170,23 @@ class PushTrace(eqx.Module):
     target: Float[Array, "3"]
     paths: Float[Array, "2 3 2"]
     settled: Float[Array, "3"]
+
+    @classmethod
+    def at_rest(cls, target: Float[ArrayLike, "3"]) -> PushTrace:
+        """A trace of one step in which nothing moves: the box, the robots and their paths at
+        the origin, the desired box pose `target` (what the metrics' examples measure).
+
+        Example:
+            >>> PushTrace.at_rest([0.3, 0.4, 0.1]).box.shape
+            (2, 3)
+        """
+        return cls(
+            box=jnp.zeros((2, 3)),
+            robots=jnp.zeros((2, 2, 3)),
+            target=jnp.asarray(target),
+            paths=jnp.zeros((2, 3, 2)),
+            settled=jnp.zeros(3),
+        )
 
 
 class State(eqx.Module):
@@ -388,13 +405,7 @@ def cost(trace: PushTrace) -> Float[Array, ""]:
     """(x - x_d)^2 + (y - y_d)^2 + (θ - θ_d)^2 at the final box pose.
 
     Example:
-        >>> trace = PushTrace(
-        ...     box=jnp.zeros((2, 3)),
-        ...     robots=jnp.zeros((2, 2, 3)),
-        ...     target=jnp.array([0.3, 0.4, 0.1]),
-        ...     paths=jnp.zeros((2, 3, 2)),
-        ...     settled=jnp.zeros(3),
-        ... )
+        >>> trace = PushTrace.at_rest([0.3, 0.4, 0.1])
         >>> round(float(cost(trace)), 6)
         0.26
     """
@@ -406,13 +417,7 @@ def position_error(trace: PushTrace) -> Float[Array, ""]:
     """Distance (m) between the final and desired box positions.
 
     Example:
-        >>> trace = PushTrace(
-        ...     box=jnp.zeros((2, 3)),
-        ...     robots=jnp.zeros((2, 2, 3)),
-        ...     target=jnp.array([0.3, 0.4, 0.1]),
-        ...     paths=jnp.zeros((2, 3, 2)),
-        ...     settled=jnp.zeros(3),
-        ... )
+        >>> trace = PushTrace.at_rest([0.3, 0.4, 0.1])
         >>> round(float(position_error(trace)), 6)
         0.5
     """
@@ -425,13 +430,7 @@ def heading_error(trace: PushTrace) -> Float[Array, ""]:
     """|θ - θ_d| (rad) at the final box pose.
 
     Example:
-        >>> trace = PushTrace(
-        ...     box=jnp.zeros((2, 3)),
-        ...     robots=jnp.zeros((2, 2, 3)),
-        ...     target=jnp.array([0.3, 0.4, -0.1]),
-        ...     paths=jnp.zeros((2, 3, 2)),
-        ...     settled=jnp.zeros(3),
-        ... )
+        >>> trace = PushTrace.at_rest([0.3, 0.4, -0.1])
         >>> round(float(heading_error(trace)), 6)
         0.1
     """
@@ -522,13 +521,7 @@ def plot_push(ax: Any, trace: PushTrace, title: str | None = None) -> Any:
 
     Example:
         >>> import matplotlib.figure
-        >>> trace = PushTrace(
-        ...     box=jnp.zeros((2, 3)),
-        ...     robots=jnp.zeros((2, 2, 3)),
-        ...     target=jnp.array([0.3, 0.4, 0.1]),
-        ...     paths=jnp.zeros((2, 3, 2)),
-        ...     settled=jnp.zeros(3),
-        ... )
+        >>> trace = PushTrace.at_rest([0.3, 0.4, 0.1])
         >>> ax = plot_push(matplotlib.figure.Figure().gca(), trace, "a push")
     """
     from matplotlib.patches import Circle, Polygon

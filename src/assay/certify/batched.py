@@ -4,8 +4,8 @@
 `quantile_upper_limit` finds each row's upper profile-likelihood limit of a quantile of the
 block maximum. They are what the calibrated bound (`assay.certify.rules`), the coverage battery
 and the diagnostics' bootstrap bands run on: a parametric bootstrap or a coverage study fits
-thousands of samples, and SciPy's L-BFGS-B one sample at a time (`fit_gev`, about 50-90 ms a
-fit here) would take hours where this takes seconds.
+thousands of samples, and SciPy's L-BFGS-B one sample at a time (`fit_gev`) would take hours
+where this takes seconds (the measured figures are in docs/performance.md).
 
 The optimizer is written here rather than taken from a library because it must run under `vmap`
 with a fixed cost per row: a Levenberg-Marquardt Newton method on (mu, log sigma, xi) of the

@@ -24,6 +24,7 @@ from assay.certify.gev_distribution import (
     gev_quantile,
 )
 from assay.certify.gev_profile import _Profile, _profile_limit, _profile_of
+from assay.certify.records import Record
 
 __all__ = ["GEVFit", "Rule", "order_statistic_index"]
 
@@ -77,7 +78,7 @@ def _upper_quantile(values: np.ndarray, q: float) -> float:
 
 
 @dataclass(frozen=True, eq=False)
-class GEVFit:
+class GEVFit(Record):
     """A fitted GEV distribution of block maxima.
 
     Attributes:
@@ -257,49 +258,3 @@ class GEVFit:
         b = self.bound(1.0, confidence, "coherent")
         assert b is not None
         return b
-
-    # ---- serialisation ----
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (``json.dumps`` works; inf/NaN use Python's JSON extensions)."""
-        return {
-            "method": self.method,
-            "mu": self.mu,
-            "sigma": self.sigma,
-            "xi": self.xi,
-            "se_mu": self.se_mu,
-            "se_sigma": self.se_sigma,
-            "se_xi": self.se_xi,
-            "nll": self.nll,
-            "n": self.n,
-            "data": self.data.tolist(),
-            "samples": None
-            if self.samples is None
-            else {k: v.tolist() for k, v in self.samples.items()},
-            "cov": None if self.cov is None else self.cov.tolist(),
-            "diagnostics": dict(self.diagnostics),
-            "warnings": list(self.warnings),
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> GEVFit:
-        """Inverse of `to_dict`."""
-        samples = d.get("samples")
-        cov = d.get("cov")
-        return cls(
-            method=str(d["method"]),
-            mu=float(d["mu"]),
-            sigma=float(d["sigma"]),
-            xi=float(d["xi"]),
-            se_mu=float(d["se_mu"]),
-            se_sigma=float(d["se_sigma"]),
-            se_xi=float(d["se_xi"]),
-            nll=float(d["nll"]),
-            n=int(d["n"]),
-            data=np.asarray(d["data"], dtype=np.float64),
-            samples=None
-            if samples is None
-            else {k: np.asarray(v, dtype=np.float64) for k, v in samples.items()},
-            cov=None if cov is None else np.asarray(cov, dtype=np.float64),
-            diagnostics=dict(d.get("diagnostics", {})),
-            warnings=tuple(d.get("warnings", ())),
-        )

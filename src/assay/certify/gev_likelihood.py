@@ -9,6 +9,7 @@ compiled likelihood serves every sample size of its bucket.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -84,12 +85,24 @@ def _scipy_fun(vg: Any, *args: Any) -> Any:
     return fun
 
 
+_LBFGSB_OPTIONS = {"maxiter": 500, "ftol": 1e-15, "gtol": 1e-10}
+"""Tolerances of the GEV fits and profiles."""
+
+
 def _minimize(
-    vg: Any, starts: list[np.ndarray], bounds: list[Any], *args: Any, first: bool = False
+    vg: Any,
+    starts: list[np.ndarray],
+    bounds: list[Any],
+    *args: Any,
+    first: bool = False,
+    stop: Callable[[Any], bool] | None = None,
+    options: Mapping[str, float] = _LBFGSB_OPTIONS,
 ) -> Any:
     """L-BFGS-B from each feasible start; the best finite result (or None).
 
-    With ``first``, stop at the first start that converges (warm-started profiles).
+    With ``first``, stop at the first start that converges (warm-started profiles);
+    ``stop(result)`` ends the search early too (a GPD fit that runs into the shape's lower
+    limit). ``options`` are SciPy's L-BFGS-B tolerances.
     """
     best = None
     for x0 in starts:
@@ -97,12 +110,7 @@ def _minimize(
         if fun(x0)[0] >= _PENALTY:
             continue
         res = scipy.optimize.minimize(
-            fun,
-            x0,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=bounds,
-            options={"maxiter": 500, "ftol": 1e-15, "gtol": 1e-10},
+            fun, x0, jac=True, method="L-BFGS-B", bounds=bounds, options=dict(options)
         )
         if not (math.isfinite(res.fun) and res.fun < fun.best[0] + 1e-12):
             res = scipy.optimize.OptimizeResult(
@@ -110,7 +118,7 @@ def _minimize(
             )
         if best is None or res.fun < best.fun:
             best = res
-        if first and res.success:
+        if (first and res.success) or (stop is not None and stop(res)):
             break
     return best
 

@@ -30,7 +30,6 @@ import functools
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import jax
 import numpy as np
@@ -38,6 +37,7 @@ import scipy.stats
 
 from assay.certify.batched import BatchFit, fit_gev_batch, profile_excess, quantile_upper_limit
 from assay.certify.gev import gev_quantile, gev_sample, order_statistic_index
+from assay.certify.records import Record
 
 __all__ = [
     "RULES",
@@ -46,6 +46,7 @@ __all__ = [
     "calibrated_crit",
     "calibration_levels",
     "clopper_pearson",
+    "constant_bound",
     "guarded_bounds",
     "order_bounds",
     "rule_description",
@@ -218,8 +219,9 @@ def order_bounds(data: np.ndarray, content: float, confidence: float) -> np.ndar
 
 
 @dataclass(frozen=True)
-class StatedBound:
-    """The stated bound of one set of maxima and why it is the one stated.
+class StatedBound(Record):
+    """The stated bound of one set of maxima and why it is the one stated (`to_dict` and
+    `from_dict` are `Record`'s).
 
     Attributes:
         bound: the stated bound (`None` when no rule gives one).
@@ -241,28 +243,6 @@ class StatedBound:
     extrapolated: bool
     regular: bool
     crit: float | None
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        return dict(self.__dict__)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> StatedBound:
-        """Inverse of `to_dict`."""
-
-        def number(value: Any) -> float | None:
-            return None if value is None else float(value)
-
-        return cls(
-            bound=number(data["bound"]),
-            rule=data["rule"],
-            reason=str(data["reason"]),
-            calibrated=number(data["calibrated"]),
-            order=number(data["order"]),
-            extrapolated=bool(data["extrapolated"]),
-            regular=bool(data["regular"]),
-            crit=number(data["crit"]),
-        )
 
 
 def _rows(fits: BatchFit, rows: np.ndarray) -> BatchFit:
@@ -363,83 +343,97 @@ def _stated(
     )
     if not regular:
         if order is None:
-            return StatedBound(
-                None,
-                None,
-                f"no bound: the GEV fit is irregular ({why}) and {too_few}",
-                None,
-                None,
-                True,
-                False,
-                None,
-            )
-        return StatedBound(
-            order,
-            "order",
-            f"order statistic: the GEV fit is irregular ({why})",
-            None,
-            order,
-            False,
-            False,
-            None,
-        )
+            return _no_bound(f"the GEV fit is irregular ({why}) and {too_few}")
+        return _order_statistic(order, f"the GEV fit is irregular ({why})", regular=False)
     if xi <= _REGULAR_XI:
         if order is not None:
-            return StatedBound(
+            return _order_statistic(
                 order,
-                "order",
-                f"order statistic: xi-hat = {xi:.3g} <= {_REGULAR_XI}, where maximum likelihood "
-                "is not regular (Smith 1985), so no GEV bound is computed",
-                None,
-                order,
-                False,
-                True,
-                None,
+                f"xi-hat = {xi:.3g} <= {_REGULAR_XI}, where maximum likelihood is not regular "
+                "(Smith 1985), so no GEV bound is computed",
+                regular=True,
             )
-        return StatedBound(
+        return _calibrated(
             gev,
-            "calibrated",
             f"calibrated GEV bound, a model extrapolation: {too_few}, and xi-hat = {xi:.3g} "
             f"<= {_REGULAR_XI}, where maximum likelihood is not regular",
-            gev,
-            None,
-            True,
-            True,
-            crit,
+            order=None,
+            crit=crit,
         )
     if order is None:
-        return StatedBound(
-            gev,
-            "calibrated",
-            f"calibrated GEV bound, a model extrapolation: {too_few}",
-            gev,
-            None,
-            True,
-            True,
-            crit,
+        return _calibrated(
+            gev, f"calibrated GEV bound, a model extrapolation: {too_few}", order=None, crit=crit
         )
     if gev >= order:
-        return StatedBound(
+        return _calibrated(
             gev,
-            "calibrated",
             "calibrated GEV bound (the fit is regular; at or above the order statistic)",
-            gev,
-            order,
-            False,
-            True,
-            crit,
+            order=order,
+            crit=crit,
         )
     return StatedBound(
-        order,
-        "order",
-        "order statistic: the calibrated GEV bound is below it, and a model bound is never "
-        "stated below the distribution-free one (a guard against a GEV that does not yet fit "
-        "small blocks)",
-        gev,
-        order,
-        False,
-        True,
-        crit,
+        bound=order,
+        rule="order",
+        reason="order statistic: the calibrated GEV bound is below it, and a model bound is "
+        "never stated below the distribution-free one (a guard against a GEV that does not yet "
+        "fit small blocks)",
+        calibrated=gev,
+        order=order,
+        extrapolated=False,
+        regular=True,
+        crit=crit,
+    )
+
+
+def _no_bound(reason: str) -> StatedBound:
+    """No rule gives a bound: no regular GEV fit, and too few blocks for the order statistic."""
+    return StatedBound(None, None, f"no bound: {reason}", None, None, True, False, None)
+
+
+def _order_statistic(order: float, reason: str, *, regular: bool) -> StatedBound:
+    """The order statistic stated alone: no GEV bound is computed."""
+    return StatedBound(
+        order, "order", f"order statistic: {reason}", None, order, False, regular, None
+    )
+
+
+def _calibrated(gev: float, reason: str, *, order: float | None, crit: float) -> StatedBound:
+    """The calibrated GEV bound of a regular fit stated: a model extrapolation exactly when
+    there are too few blocks for the order statistic."""
+    return StatedBound(gev, "calibrated", reason, gev, order, order is None, True, crit)
+
+
+def constant_bound(maxima: np.ndarray, content: float, confidence: float) -> StatedBound:
+    """The stated bound when every block maximum is one value (a metric saturated at a limit).
+
+    No GEV can be fitted to an atom; the order statistic, that value, is the distribution-free
+    bound where there are enough blocks for one, and there is no bound otherwise.
+
+    Args:
+        maxima: the block maxima, all equal.
+        content: the fraction of blocks the bound covers, in (0, 1).
+        confidence: the confidence, in (0, 1).
+
+    Returns:
+        The `StatedBound`, with its reason.
+
+    Example:
+        >>> constant_bound(np.full(200, 0.5), 0.97, 0.97).bound
+        0.5
+        >>> constant_bound(np.full(20, 0.5), 0.97, 0.97).bound is None
+        True
+    """
+    value = float(maxima[0])
+    if order_bounds(maxima[None, :], content, confidence) is None:
+        return _no_bound(
+            f"all {maxima.size} block maxima equal {value:.6g} (an atom), so no GEV can be "
+            "fitted, and they are too few for a distribution-free bound"
+        )
+    return _order_statistic(
+        value,
+        f"all {maxima.size} block maxima equal {value:.6g} (an atom, e.g. a saturated metric), "
+        "so no GEV can be fitted",
+        regular=False,
     )
 
 

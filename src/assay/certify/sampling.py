@@ -21,11 +21,12 @@ result (`maxima`) and the store (`storing`).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, TypedDict, Unpack
 
 import jax
 import numpy as np
@@ -56,7 +57,9 @@ __all__ = [
     "BlockMaxima",
     "Layout",
     "ProblemSpec",
+    "SamplingOptions",
     "block_maxima",
+    "check_options",
     "design_hash",
     "slope_maxima",
 ]
@@ -66,6 +69,26 @@ logger = logging.getLogger(__name__)
 Progress = Callable[[int, int], Any]
 """`progress(done_simulations, total_simulations)`, called once before the first chunk (with the
 simulations read from a store, or 0) and after each chunk."""
+
+
+class SamplingOptions(TypedDict, total=False):
+    """How the blocks run, each optional: the keyword arguments `block_maxima`, `slope_maxima`,
+    `certify` and `sensitivity` share (`block_maxima` says what each does).
+
+    Example:
+        >>> options: SamplingOptions = {"chunk_blocks": 4, "precision": "single"}
+        >>> sorted(options)
+        ['chunk_blocks', 'precision']
+    """
+
+    chunk_blocks: int | None
+    nonfinite: Literal["error", "inf"]
+    store: str | os.PathLike[str] | None
+    progress: Progress | None
+    executor: Executor | None
+    problem_spec: ProblemSpec | str | None
+    precision: Precision
+
 
 _MAX_BLOCK_INDEX = 2**31 - 1
 
@@ -77,6 +100,26 @@ def _check_count(name: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or int(value) != value or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
+
+
+def check_options(function: str, options: Mapping[str, Any], known: Any) -> None:
+    """Refuse a keyword argument that `function` does not take, as Python would, naming the
+    public function and the options it does take (`known`, a TypedDict of them).
+
+    Example:
+        >>> check_options("block_maxima", {"chunk_blocks": 4}, SamplingOptions)
+        >>> check_options("block_maxima", {"chunk": 4}, SamplingOptions)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        TypeError: block_maxima() got an unexpected keyword argument 'chunk'; ...
+    """
+    names = known.__required_keys__ | known.__optional_keys__
+    unknown = sorted(set(options) - names)
+    if unknown:
+        raise TypeError(
+            f"{function}() got an unexpected keyword argument {unknown[0]!r}; the options it "
+            f"takes beside key are {sorted(names)}"
+        )
 
 
 def _check_nonfinite(nonfinite: str) -> None:
@@ -97,14 +140,17 @@ def _run(
     blocks: int,
     block_size: int,
     start: int,
-    chunk_blocks: int | None,
-    nonfinite: str,
-    store: str | os.PathLike[str] | None,
-    progress: Progress | None,
-    executor: Executor | None,
-    problem_spec: ProblemSpec | str | None,
+    chunk_blocks: int | None = None,
+    nonfinite: str = "error",
+    store: str | os.PathLike[str] | None = None,
+    progress: Progress | None = None,
+    executor: Executor | None = None,
+    problem_spec: ProblemSpec | str | None = None,
+    precision: Precision = "double",
 ) -> BlockMaxima:
-    """Block maxima of `job` for `problem` (as the job simulates it: slopes' names frozen)."""
+    """Block maxima of `job` in `precision` for `problem` (as the job simulates it: slopes'
+    names frozen)."""
+    job = dataclasses.replace(job, precision=precision)
     kind, metric, draws_per_sample = job.kind, job.metric, job.draws_per_sample
     blocks = _check_count("blocks", blocks, 1)
     block_size = _check_count("block_size", block_size, 1)
@@ -337,13 +383,7 @@ def block_maxima(
     blocks: int,
     block_size: int,
     start: int = 0,
-    chunk_blocks: int | None = None,
-    nonfinite: Literal["error", "inf"] = "error",
-    store: str | os.PathLike[str] | None = None,
-    progress: Progress | None = None,
-    executor: Executor | None = None,
-    problem_spec: ProblemSpec | str | None = None,
-    precision: Precision = "double",
+    **options: Unpack[SamplingOptions],
 ) -> BlockMaxima:
     """Maxima of `metric` over blocks of independent simulations (the paper's Algorithm 1).
 
@@ -354,19 +394,22 @@ def block_maxima(
     several JAX devices the chunk's block axis is sharded across them. The maxima and top values
     are identical whatever `chunk_blocks`, the device count, or an interrupted and resumed store.
 
+    The arguments after `start` are `SamplingOptions`, each optional: where no default is said,
+    it is `None`.
+
     Args:
         problem: the design problem.
         design: the design to simulate (a pytree like `problem.design`).
         key: a JAX key; block `b` uses `fold_in(key, b)`.
-        metric: `"cost"` or a name in `problem.metrics`.
+        metric: `"cost"` (the default) or a name in `problem.metrics`.
         blocks: the number of blocks.
         block_size: simulations per block.
-        start: the absolute index of the first block.
+        start: the absolute index of the first block (default 0).
         chunk_blocks: blocks per jitted call; `None` picks one so that a chunk's traces and
             draws stay near 256 MiB (larger blocks are evaluated in pieces).
-        nonfinite: what a NaN/inf metric (a failed simulation) does: `"error"` raises a
-            `ValueError` after sampling, quoting the exogenous draws of the first failed runs;
-            `"inf"` counts it as `+inf` (the block maximum is inf).
+        nonfinite: what a NaN/inf metric (a failed simulation) does: `"error"` (the default)
+            raises a `ValueError` after sampling, quoting the exogenous draws of the first
+            failed runs; `"inf"` counts it as `+inf` (the block maximum is inf).
         store: a `.npz` path or a directory (which then holds `block_maxima.npz`). Maxima and
             top values are saved atomically after every chunk; a later call with the same store
             resumes at the first missing block. A store of another problem (its fingerprint,
@@ -383,45 +426,33 @@ def block_maxima(
             (a case name or `"path/file.py:factory"`): a remote executor's workers then load
             the problem themselves, and it must load the same problem. Without it the problem
             is sent to them as it is, by cloudpickle (`assay.shipping`).
-        precision: `"double"` simulates the design and draws as they are; `"single"` casts
-            every floating-point leaf of both to float32 first, for a simulator that computes
-            in the precision of its inputs. On the AGV case that made 1,000 x 1,000 block maxima
-            1.3x faster, with maxima within 2.4e-5 relative of the float64 ones. The draws are
-            made as in double precision, so both certify the same random runs.
+        precision: `"double"` (the default) simulates the design and draws as they are;
+            `"single"` casts every floating-point leaf of both to float32 first, for a
+            simulator that computes in the precision of its inputs (what it gains and how far
+            the maxima move: docs/performance.md). The draws are made as in double precision,
+            so both certify the same random runs.
 
     Returns:
         The maxima, top values and failures per block, and sizes, keys and timings.
 
     Example:
-        >>> import jax, jax.numpy as jnp, numpyro.distributions as dist
-        >>> problem = DesignProblem(
-        ...     jnp.array([1.0]),
-        ...     exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Uniform(0.0, 1.0)},
-        ...     simulate=lambda theta, phi: theta[0] * phi["a"] + phi["b"],
-        ...     cost=lambda trace: trace,
-        ... )
         >>> result = block_maxima(
         ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), blocks=8, block_size=100
         ... )
         >>> result.maxima.shape, result.top.shape, result.simulations
         ((8,), (8, 16), 800)
     """
-
+    check_options("block_maxima", options, SamplingOptions)
     return _run(
         problem,
         design,
-        job=BlockJob("worst-case", metric, int(block_size), precision=precision),
+        job=BlockJob("worst-case", metric, int(block_size)),
         key=key,
         identity_extra={"frozen": _frozen_identity(problem.frozen)},
         blocks=blocks,
         block_size=block_size,
         start=start,
-        chunk_blocks=chunk_blocks,
-        nonfinite=nonfinite,
-        store=store,
-        progress=progress,
-        executor=executor,
-        problem_spec=problem_spec,
+        **options,
     )
 
 
@@ -443,13 +474,7 @@ def slope_maxima(
     blocks: int,
     block_size: int,
     start: int = 0,
-    chunk_blocks: int | None = None,
-    nonfinite: Literal["error", "inf"] = "error",
-    store: str | os.PathLike[str] | None = None,
-    progress: Progress | None = None,
-    executor: Executor | None = None,
-    problem_spec: ProblemSpec | str | None = None,
-    precision: Precision = "double",
+    **options: Unpack[SamplingOptions],
 ) -> BlockMaxima:
     """Maxima of slopes |J(φ1) - J(φ2)| / ||φ1 - φ2|| over blocks (the paper's Algorithm 2).
 
@@ -482,10 +507,9 @@ def slope_maxima(
         >>> bool((result.maxima <= 1.0 + 1e-6).all())
         True
     """
+    check_options("slope_maxima", options, SamplingOptions)
     names, frozen = resolve_vary(problem, vary, nominal)
-    job = BlockJob(
-        "sensitivity", metric, int(block_size), vary=names, frozen=frozen, precision=precision
-    )
+    job = BlockJob("sensitivity", metric, int(block_size), vary=names, frozen=frozen)
     fixed = job.prepare(problem)
     return _run(
         fixed,
@@ -496,10 +520,5 @@ def slope_maxima(
         blocks=blocks,
         block_size=block_size,
         start=start,
-        chunk_blocks=chunk_blocks,
-        nonfinite=nonfinite,
-        store=store,
-        progress=progress,
-        executor=executor,
-        problem_spec=problem_spec,
+        **options,
     )

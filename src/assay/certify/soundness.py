@@ -22,17 +22,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import jax
 import numpy as np
 import scipy.stats
 from jaxtyping import ArrayLike
 
 from assay.certify.gev import GEVFit, gev_cdf
+from assay.certify.records import Record
 
 __all__ = ["KSRow", "Soundness", "ks_soundness"]
 
 
 @dataclass(frozen=True)
-class KSRow:
+class KSRow(Record):
     """One one-sided KS test.
 
     Attributes:
@@ -55,37 +57,9 @@ class KSRow:
     rejected: bool
     conclusion: str
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        return {
-            "name": self.name,
-            "null_hypothesis": self.null_hypothesis,
-            "alternative": self.alternative,
-            "params": list(self.params),
-            "statistic": self.statistic,
-            "p_value": self.p_value,
-            "rejected": self.rejected,
-            "conclusion": self.conclusion,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> KSRow:
-        """Inverse of `to_dict`."""
-        p = d["params"]
-        return cls(
-            name=str(d["name"]),
-            null_hypothesis=str(d["null_hypothesis"]),
-            alternative=str(d["alternative"]),
-            params=(float(p[0]), float(p[1]), float(p[2])),
-            statistic=float(d["statistic"]),
-            p_value=float(d["p_value"]),
-            rejected=bool(d["rejected"]),
-            conclusion=str(d["conclusion"]),
-        )
-
 
 @dataclass(frozen=True)
-class Soundness:
+class Soundness(Record):
     """Both KS rows for one fit and one held-out sample.
 
     Attributes:
@@ -115,37 +89,37 @@ class Soundness:
         """No evidence of false optimism (conservatism is wasteful, not unsound)."""
         return not self.optimistic
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        return {
-            "rows": [r.to_dict() for r in self.rows],
-            "level": self.level,
-            "alpha": self.alpha,
-            "n_holdout": self.n_holdout,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Soundness:
-        """Inverse of `to_dict`."""
-        rows = d["rows"]
-        return cls(
-            rows=(KSRow.from_dict(rows[0]), KSRow.from_dict(rows[1])),
-            level=float(d["level"]),
-            alpha=float(d["alpha"]),
-            n_holdout=int(d["n_holdout"]),
-        )
-
 
 def _cdf(params: tuple[float, float, float]) -> Any:
     mu, sigma, xi = params
 
     def cdf(x: np.ndarray) -> np.ndarray:
-        import jax
-
         with jax.enable_x64(True):
             return np.asarray(gev_cdf(np.asarray(x, dtype=np.float64), mu, sigma, xi))
 
     return cdf
+
+
+_TESTS = (
+    (
+        "false optimism",
+        "less",
+        "the {pct} GEVD is not optimistic: held-out maxima are not stochastically larger than it",
+        "Reject: held-out maxima exceed the {pct} GEVD; the bound may be optimistic",
+        "No evidence that the {pct} GEVD under-estimates held-out maxima",
+    ),
+    (
+        "conservatism",
+        "greater",
+        "the {pct} GEVD is not conservative: held-out maxima are not stochastically smaller "
+        "than it",
+        "Reject: held-out maxima fall below the {pct} GEVD; the fit is conservative",
+        "No evidence that the {pct} GEVD over-estimates held-out maxima",
+    ),
+)
+"""The two tests, of the ``level`` and the ``1 - level`` GEVD: (name, scipy's alternative, the
+null hypothesis, the conclusion on rejecting it, the conclusion otherwise), ``{pct}`` standing
+for the GEVD's level in percent."""
 
 
 def ks_soundness(
@@ -187,42 +161,25 @@ def ks_soundness(
     if not (0.0 < alpha < 1.0):
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
     x = x.astype(np.float64)
-    pct_hi, pct_lo = f"{100 * level:g}%", f"{100 * (1 - level):g}%"
-
-    hi = fit.level_params(level)
-    r = scipy.stats.kstest(x, _cdf(hi), alternative="less")
-    rejected = bool(r.pvalue < alpha)
-    optimism = KSRow(
-        name="false optimism",
-        null_hypothesis=f"the {pct_hi} GEVD is not optimistic: held-out maxima are not "
-        "stochastically larger than it",
-        alternative="less",
-        params=hi,
-        statistic=float(r.statistic),
-        p_value=float(r.pvalue),
-        rejected=rejected,
-        conclusion=(
-            f"Reject: held-out maxima exceed the {pct_hi} GEVD; the bound may be optimistic"
-            if rejected
-            else f"No evidence that the {pct_hi} GEVD under-estimates held-out maxima"
-        ),
-    )
-    lo = fit.level_params(1.0 - level)
-    r = scipy.stats.kstest(x, _cdf(lo), alternative="greater")
-    rejected = bool(r.pvalue < alpha)
-    conservatism = KSRow(
-        name="conservatism",
-        null_hypothesis=f"the {pct_lo} GEVD is not conservative: held-out maxima are not "
-        "stochastically smaller than it",
-        alternative="greater",
-        params=lo,
-        statistic=float(r.statistic),
-        p_value=float(r.pvalue),
-        rejected=rejected,
-        conclusion=(
-            f"Reject: held-out maxima fall below the {pct_lo} GEVD; the fit is conservative"
-            if rejected
-            else f"No evidence that the {pct_lo} GEVD over-estimates held-out maxima"
-        ),
-    )
+    rows = []
+    for tested, (name, alternative, null, reject, keep) in zip(
+        (level, 1.0 - level), _TESTS, strict=True
+    ):
+        params = fit.level_params(tested)
+        r = scipy.stats.kstest(x, _cdf(params), alternative=alternative)
+        rejected = bool(r.pvalue < alpha)
+        pct = f"{100 * tested:g}%"
+        rows.append(
+            KSRow(
+                name=name,
+                null_hypothesis=null.format(pct=pct),
+                alternative=alternative,
+                params=params,
+                statistic=float(r.statistic),
+                p_value=float(r.pvalue),
+                rejected=rejected,
+                conclusion=(reject if rejected else keep).format(pct=pct),
+            )
+        )
+    optimism, conservatism = rows
     return Soundness((optimism, conservatism), float(level), float(alpha), int(x.size))

@@ -69,30 +69,22 @@ def coverage_studies(
     """
     path = None if store is None else Path(store)
     results = _stored_coverage(path)
+    # What a stored parent must have been studied with to be taken from the store.
+    settings: dict[str, Any] = {
+        "block_size": block_size,
+        "blocks": blocks,
+        "repetitions": repetitions,
+        "content": content,
+        "confidence": confidence,
+        "method": method,
+    }
     for index, parent in enumerate(parents):
-        identity = {
-            "block_size": block_size,
-            "blocks": blocks,
-            "repetitions": repetitions,
-            "content": content,
-            "confidence": confidence,
-            "method": method,
-            "seed": seed,
-            "key_index": index,
-        }
+        identity = {**settings, "seed": seed, "key_index": index}
         stored = results.get(parent)
         if stored is not None and all(stored.get(k) == v for k, v in identity.items()):
             continue
         result = coverage.coverage_study(
-            parent,
-            key=_keys.coverage_key(seed, index),
-            block_size=block_size,
-            blocks=blocks,
-            repetitions=repetitions,
-            content=content,
-            confidence=confidence,
-            method=method,
-            executor=executor,
+            parent, key=_keys.coverage_key(seed, index), executor=executor, **settings
         )
         results[parent] = {**result.to_dict(), "seed": seed, "key_index": index}
         if path is not None:

@@ -8,6 +8,7 @@ Each function draws a `assay.certify.diagnostics.GEVDiagnostics` on a given
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -38,6 +39,26 @@ def _check(diag: object) -> None:
         raise ValueError(f"expected GEVDiagnostics from gev_diagnostics, got {type(diag).__name__}")
 
 
+def _panel(diag: GEVDiagnostics, ax: Axes | None) -> tuple[Figure, Axes]:
+    """The figure and axes a panel draws `diag` on (a new figure without `ax`)."""
+    _check(diag)
+    return _axes(ax)
+
+
+def _titles(
+    ax: Axes,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    legend: Literal["upper left", "upper center"] = "upper left",
+) -> None:
+    """A panel's axis labels, title and legend (at `legend`)."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc=legend, fontsize="small")
+
+
 def _pct(level: float) -> str:
     return f"{100 * level:g}%"
 
@@ -46,31 +67,25 @@ def plot_probability(diag: GEVDiagnostics, ax: Axes | None = None) -> Figure:
     """Probability plot: fitted CDF at the sorted maxima against ``i / (n + 1)``, with envelope.
 
     Args:
-        diag: from `gev_diagnostics`.
+        diag: from `gev_diagnostics`; the panel draws its `probability`.
         ax: axes to draw on; `None` makes a new figure.
 
     Returns:
         The figure holding the axes.
 
     Example:
-        >>> from assay.certify.diagnostics import gev_diagnostics
-        >>> from assay.certify.gev import fit_gev, gev_sample
-        >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (200,)))
-        >>> diag = gev_diagnostics(fit_gev(x), key=jax.random.key(1), simulations=250)
-        >>> plot_probability(diag).savefig(tmp_path / "probability.png")
+        >>> diag = GEVDiagnostics.from_dict(certificate.diagnostics["gev"])  # what it carries
+        >>> plot_probability(diag).axes[0].get_xlim() == (0.0, 1.0)  # probabilities
+        True
     """
-    _check(diag)
-    figure, ax = _axes(ax)
+    figure, ax = _panel(diag, ax)
     p = diag.probability
     _band(ax, p.empirical, p.lower, p.upper, f"{_pct(diag.band)} simulated envelope")
     ax.plot([0.0, 1.0], [0.0, 1.0], color="tab:gray", linewidth=0.8)
     _points(ax, p.empirical, p.model)
     ax.set_xlim(0.0, 1.0)
     ax.set_ylim(0.0, 1.0)
-    ax.set_xlabel("empirical probability i / (n + 1)")
-    ax.set_ylabel("fitted GEV probability")
-    ax.set_title("Probability plot")
-    ax.legend(loc="upper left", fontsize="small")
+    _titles(ax, "empirical probability i / (n + 1)", "fitted GEV probability", "Probability plot")
     return figure
 
 
@@ -78,21 +93,17 @@ def plot_quantile(diag: GEVDiagnostics, ax: Axes | None = None) -> Figure:
     """Quantile plot: sorted maxima against the fitted quantiles, with envelope.
 
     Args:
-        diag: from `gev_diagnostics`.
+        diag: from `gev_diagnostics`; the panel draws its `quantile`.
         ax: axes to draw on; `None` makes a new figure.
 
     Returns:
         The figure holding the axes.
 
     Example:
-        >>> from assay.certify.diagnostics import gev_diagnostics
-        >>> from assay.certify.gev import fit_gev, gev_sample
-        >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (200,)))
-        >>> diag = gev_diagnostics(fit_gev(x), key=jax.random.key(1), simulations=250)
+        >>> diag = GEVDiagnostics.from_dict(certificate.diagnostics["gev"])  # what it carries
         >>> plot_quantile(diag).savefig(tmp_path / "quantile.png")
     """
-    _check(diag)
-    figure, ax = _axes(ax)
+    figure, ax = _panel(diag, ax)
     q = diag.quantile
     _band(ax, q.model, q.lower, q.upper, f"{_pct(diag.band)} simulated envelope")
     finite = np.concatenate([q.model, q.empirical])
@@ -100,10 +111,7 @@ def plot_quantile(diag: GEVDiagnostics, ax: Axes | None = None) -> Figure:
     low, high = float(finite.min()), float(finite.max())
     ax.plot([low, high], [low, high], color="tab:gray", linewidth=0.8)
     _points(ax, q.model, q.empirical)
-    ax.set_xlabel("fitted GEV quantile")
-    ax.set_ylabel("sorted block maxima")
-    ax.set_title("Quantile plot")
-    ax.legend(loc="upper left", fontsize="small")
+    _titles(ax, "fitted GEV quantile", "sorted block maxima", "Quantile plot")
     return figure
 
 
@@ -111,30 +119,24 @@ def plot_return_level(diag: GEVDiagnostics, ax: Axes | None = None) -> Figure:
     """Return level against return period (log scale) with the bootstrap band and the maxima.
 
     Args:
-        diag: from `gev_diagnostics`.
+        diag: from `gev_diagnostics`; the panel draws its `return_level`.
         ax: axes to draw on; `None` makes a new figure.
 
     Returns:
         The figure holding the axes.
 
     Example:
-        >>> from assay.certify.diagnostics import gev_diagnostics
-        >>> from assay.certify.gev import fit_gev, gev_sample
-        >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (200,)))
-        >>> diag = gev_diagnostics(fit_gev(x), key=jax.random.key(1), simulations=250)
-        >>> plot_return_level(diag).savefig(tmp_path / "return_level.png")
+        >>> diag = GEVDiagnostics.from_dict(certificate.diagnostics["gev"])  # what it carries
+        >>> plot_return_level(diag).axes[0].get_xscale()
+        'log'
     """
-    _check(diag)
-    figure, ax = _axes(ax)
+    figure, ax = _panel(diag, ax)
     r = diag.return_level
     _band(ax, r.periods, r.lower, r.upper, f"{_pct(diag.band)} bootstrap band ({r.refits} refits)")
     ax.plot(r.periods, r.level, color="tab:blue", label="fitted GEV")
     _points(ax, r.empirical_periods, r.empirical_levels)
     ax.set_xscale("log")
-    ax.set_xlabel("return period (blocks)")
-    ax.set_ylabel("return level")
-    ax.set_title("Return level plot")
-    ax.legend(loc="upper left", fontsize="small")
+    _titles(ax, "return period (blocks)", "return level", "Return level plot")
     return figure
 
 
@@ -142,21 +144,18 @@ def plot_profile(diag: GEVDiagnostics, ax: Axes | None = None) -> Figure:
     """Profile deviance of the bound's quantile, with the cut that defines the bound.
 
     Args:
-        diag: from `gev_diagnostics`.
+        diag: from `gev_diagnostics`; the panel draws its `profile`.
         ax: axes to draw on; `None` makes a new figure.
 
     Returns:
         The figure holding the axes.
 
     Example:
-        >>> from assay.certify.diagnostics import gev_diagnostics
-        >>> from assay.certify.gev import fit_gev, gev_sample
-        >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (200,)))
-        >>> diag = gev_diagnostics(fit_gev(x), key=jax.random.key(1), simulations=250)
-        >>> plot_profile(diag).savefig(tmp_path / "profile.png")
+        >>> diag = GEVDiagnostics.from_dict(certificate.diagnostics["gev"])  # what it carries
+        >>> figure = plot_profile(diag)
+        >>> figure.savefig(tmp_path / "profile.png")
     """
-    _check(diag)
-    figure, ax = _axes(ax)
+    figure, ax = _panel(diag, ax)
     prof = diag.profile
     shown = np.isfinite(prof.deviance)
     ax.plot(prof.values[shown], prof.deviance[shown], color="tab:blue", marker=".", label="profile")
@@ -171,10 +170,13 @@ def plot_profile(diag: GEVDiagnostics, ax: Axes | None = None) -> Figure:
         ax.axvline(prof.bound, color="tab:red", linestyle="--", label=f"bound {prof.bound:.4g}")
     top = max(2.5 * prof.cut, 1.0)
     ax.set_ylim(-0.05 * top, top)
-    ax.set_xlabel(f"{_pct(prof.content)} quantile of the block maximum")
-    ax.set_ylabel("profile deviance")
-    ax.set_title("Profile likelihood of the bound")
-    ax.legend(loc="upper center", fontsize="small")
+    _titles(
+        ax,
+        f"{_pct(prof.content)} quantile of the block maximum",
+        "profile deviance",
+        "Profile likelihood of the bound",
+        legend="upper center",
+    )
     return figure
 
 

@@ -201,7 +201,7 @@ def plot_certificate_histogram(certificate: Certificate, ax: Axes | None = None)
     """Histogram of the fitted block maxima with the fitted GEV density and the bound.
 
     Args:
-        certificate: from `certify` or `sensitivity`.
+        certificate: from `certify` or `sensitivity`; its held-out maxima are not drawn.
         ax: axes to draw on; `None` makes a new figure.
 
     Returns:

@@ -56,12 +56,11 @@ def plot_threshold_stability(fit: POTFit, ax: Axes | None = None) -> Figure:
     Each candidate threshold of the fit's stability table is drawn with its estimate and
     interval (at the table's confidence); above a valid threshold both should be constant up to
     sampling variability (Coles 2001, sec. 4.3.1). The threshold the fit uses is marked.
-    Without ``ax`` the figure has two panels (xi above, sigma* below); with ``ax``, xi is drawn on
-    it and sigma* on a twin y axis.
 
     Args:
         fit: from `fit_pot`.
-        ax: axes to draw on; `None` makes a new figure.
+        ax: axes to draw xi on, with sigma* on a twin y axis; `None` makes a new figure of two
+            panels, xi above and sigma* below.
 
     Returns:
         The figure holding the axes.

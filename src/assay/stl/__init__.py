@@ -20,6 +20,7 @@ a metric to certify, a cost term or constraints (docs/stl.md).
 docs/stl.md describes the language, the semantics and the smooth mode.
 """
 
+from assay.stl.builders import Signal, always, eventually, signal, until
 from assay.stl.formula import (
     Always,
     And,
@@ -29,13 +30,8 @@ from assay.stl.formula import (
     Not,
     Or,
     Predicate,
-    Signal,
     Until,
-    always,
-    eventually,
     implies,
-    signal,
-    until,
 )
 from assay.stl.parse import parse
 from assay.stl.requirement import Requirement

@@ -1,20 +1,21 @@
 """The formulas of signal temporal logic as small immutable values.
 
-A formula is built from predicates on named signals (`signal("clearance") > 0.2`), the boolean
-operators `&`, `|`, `~` and the temporal operators `always`, `eventually` and `until`, each
-over an `Interval` of time. Formulas are frozen dataclasses: hashable, compared by value, and
-printed (`str`) in the text syntax that `assay.stl.parse` reads back.
+A formula is built from predicates on named signals (`Predicate`), the boolean operators `And`,
+`Or`, `Not` (written `&`, `|`, `~`) and the temporal operators `Always`, `Eventually` and
+`Until`, each over an `Interval` of time. Formulas are frozen dataclasses: hashable, compared by
+value, and printed (`str`) in the text syntax that `assay.stl.parse` reads back. The Python way
+to write predicates and temporal operators, `signal("clearance") > 0.2` and
+`always[0, 3](...)`, is in `assay.stl.builders`.
 """
 
 from __future__ import annotations
 
 import abc
-import numbers
 import re
 from dataclasses import dataclass, field
 from typing import ClassVar, NoReturn
 
-from assay._text import real
+from assay._text import format_number, real
 
 __all__ = [
     "Always",
@@ -25,13 +26,8 @@ __all__ = [
     "Not",
     "Or",
     "Predicate",
-    "Signal",
     "Until",
-    "always",
-    "eventually",
     "implies",
-    "signal",
-    "until",
 ]
 
 NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -40,12 +36,6 @@ OPERATORS = (">", ">=", "<", "<=")
 
 # Binding strength in the text syntax, loosest first; `->` (0) is not a node of its own.
 _OR, _AND, _UNTIL, _UNARY, _ATOM = 1, 2, 3, 4, 5
-
-
-def format_number(value: float) -> str:
-    """The shortest text that reads back as `value` (integers without a trailing '.0')."""
-    text = repr(float(value))
-    return text[:-2] if text.endswith(".0") else text
 
 
 @dataclass(frozen=True)
@@ -128,16 +118,16 @@ class Formula(abc.ABC):
         return ()
 
     def __and__(self, other: Formula) -> And:
-        return And((self, _formula(other, "&")))
+        return And((self, operand(other, "&")))
 
     def __rand__(self, other: Formula) -> And:
-        return And((_formula(other, "&"), self))
+        return And((operand(other, "&"), self))
 
     def __or__(self, other: Formula) -> Or:
-        return Or((self, _formula(other, "|")))
+        return Or((self, operand(other, "|")))
 
     def __ror__(self, other: Formula) -> Or:
-        return Or((_formula(other, "|"), self))
+        return Or((operand(other, "|"), self))
 
     def __invert__(self) -> Not:
         return Not(self)
@@ -150,13 +140,26 @@ class Formula(abc.ABC):
         )
 
 
-def _formula(value: object, where: str) -> Formula:
+def operand(value: object, where: str) -> Formula:
+    """`value`, checked to be a formula that `where` (an operator's name) combines."""
     if not isinstance(value, Formula):
         raise ValueError(
             f"{where} combines formulas, got {value!r} ({type(value).__name__}); build one "
             "with signal(name) > threshold or assay.stl.parse"
         )
     return value
+
+
+def check_name(name: object) -> None:
+    """Raises a ValueError unless `name` can name a signal: an identifier other than G, F, U."""
+    if not isinstance(name, str) or not NAME.match(name):
+        raise ValueError(
+            f"a signal's name must be an identifier ([A-Za-z_][A-Za-z0-9_]*), got {name!r}"
+        )
+    if name in KEYWORDS:
+        raise ValueError(
+            f"{name!r} is an operator of the text syntax (G, F, U); name the signal otherwise"
+        )
 
 
 def _wrap(child: Formula, above: int) -> str:
@@ -188,7 +191,7 @@ class Predicate(Formula):
     threshold: float
 
     def __post_init__(self) -> None:
-        _check_name(self.signal)
+        check_name(self.signal)
         if self.op not in OPERATORS:
             raise ValueError(f"a predicate's op must be one of {OPERATORS}, got {self.op!r}")
         object.__setattr__(self, "threshold", real(self.threshold, "a predicate's threshold"))
@@ -219,7 +222,7 @@ class Not(Formula):
     _level: ClassVar[int] = _UNARY
 
     def __post_init__(self) -> None:
-        _formula(self.child, "Not")
+        operand(self.child, "Not")
 
     def children_of(self) -> tuple[Formula, ...]:
         return (self.child,)
@@ -237,7 +240,7 @@ def _flatten(kind: type, children: tuple[Formula, ...], name: str) -> tuple[Form
         raise ValueError(f"{name}'s children must be a tuple of formulas, got {children!r}")
     flat: list[Formula] = []
     for child in children:
-        _formula(child, name)
+        operand(child, name)
         flat.extend(child.children if isinstance(child, kind) else (child,))  # type: ignore[attr-defined]
     if len(flat) < 2:
         raise ValueError(f"{name} needs at least two children, got {len(flat)}: {children!r}")
@@ -245,7 +248,29 @@ def _flatten(kind: type, children: tuple[Formula, ...], name: str) -> tuple[Form
 
 
 @dataclass(frozen=True)
-class And(Formula):
+class _Junction(Formula):
+    """And or Or: two or more children, with nested nodes of the same kind flattened into one."""
+
+    children: tuple[Formula, ...]
+    _joiner: ClassVar[str]
+
+    def __post_init__(self) -> None:
+        kind = type(self)
+        object.__setattr__(self, "children", _flatten(kind, self.children, kind.__name__))
+
+    def children_of(self) -> tuple[Formula, ...]:
+        return self.children
+
+    @property
+    def horizon(self) -> float | None:
+        return _max_horizon(self.children)
+
+    def __str__(self) -> str:
+        return self._joiner.join(_wrap(child, self._level) for child in self.children)
+
+
+@dataclass(frozen=True)
+class And(_Junction):
     """Conjunction of two or more formulas: robustness min of the children's. Nested Ands
     flatten into one (`a & b & c` is one And of three children).
 
@@ -256,25 +281,12 @@ class And(Formula):
         (3, 'x > 0 & y > 0 & z > 0')
     """
 
-    children: tuple[Formula, ...]
     _level: ClassVar[int] = _AND
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "children", _flatten(And, self.children, "And"))
-
-    def children_of(self) -> tuple[Formula, ...]:
-        return self.children
-
-    @property
-    def horizon(self) -> float | None:
-        return _max_horizon(self.children)
-
-    def __str__(self) -> str:
-        return " & ".join(_wrap(child, _AND) for child in self.children)
+    _joiner: ClassVar[str] = " & "
 
 
 @dataclass(frozen=True)
-class Or(Formula):
+class Or(_Junction):
     """Disjunction of two or more formulas: robustness max of the children's. Nested Ors
     flatten into one.
 
@@ -284,21 +296,8 @@ class Or(Formula):
         x > 0 | y > 0 & z > 0
     """
 
-    children: tuple[Formula, ...]
     _level: ClassVar[int] = _OR
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "children", _flatten(Or, self.children, "Or"))
-
-    def children_of(self) -> tuple[Formula, ...]:
-        return self.children
-
-    @property
-    def horizon(self) -> float | None:
-        return _max_horizon(self.children)
-
-    def __str__(self) -> str:
-        return " | ".join(_wrap(child, _OR) for child in self.children)
+    _joiner: ClassVar[str] = " | "
 
 
 def _check_interval(interval: object, name: str) -> None:
@@ -306,8 +305,55 @@ def _check_interval(interval: object, name: str) -> None:
         raise ValueError(f"{name}'s interval must be an Interval, got {interval!r}")
 
 
+class Temporal(Formula):
+    """A temporal operator, `Always`, `Eventually` or `Until`: it reads its children over its
+    `interval` of time after each t.
+
+    Example:
+        >>> from assay.stl import always, signal
+        >>> always[0, 3](signal("x") > 0).operator
+        'G[0,3]'
+    """
+
+    interval: Interval
+    letter: ClassVar[str]
+
+    @property
+    def temporal(self) -> bool:
+        return True
+
+    @property
+    def operator(self) -> str:
+        """The operator as the text syntax writes it: its letter, then its interval unless
+        that is [0, inf] (`G[0,3]`, `F`, `U[0,5]`)."""
+        return self.letter + ("" if self.interval == UNBOUNDED else str(self.interval))
+
+
 @dataclass(frozen=True)
-class Always(Formula):
+class _OneChild(Temporal):
+    """Always or Eventually: one child, read over the interval."""
+
+    child: Formula
+    interval: Interval = field(default=UNBOUNDED)
+    _level: ClassVar[int] = _UNARY
+
+    def __post_init__(self) -> None:
+        operand(self.child, type(self).__name__)
+        _check_interval(self.interval, type(self).__name__)
+
+    def children_of(self) -> tuple[Formula, ...]:
+        return (self.child,)
+
+    @property
+    def horizon(self) -> float | None:
+        return _later(self.interval, self.child.horizon)
+
+    def __str__(self) -> str:
+        return f"{self.operator}({self.child})"
+
+
+@dataclass(frozen=True)
+class Always(_OneChild):
     """G[a,b] child: robustness at t the min of the child's over [t + a, t + b].
 
     Example:
@@ -316,31 +362,11 @@ class Always(Formula):
         G[0,3](x > 0)
     """
 
-    child: Formula
-    interval: Interval = field(default=UNBOUNDED)
-    _level: ClassVar[int] = _UNARY
-
-    def __post_init__(self) -> None:
-        _formula(self.child, "Always")
-        _check_interval(self.interval, "Always")
-
-    def children_of(self) -> tuple[Formula, ...]:
-        return (self.child,)
-
-    @property
-    def temporal(self) -> bool:
-        return True
-
-    @property
-    def horizon(self) -> float | None:
-        return _later(self.interval, self.child.horizon)
-
-    def __str__(self) -> str:
-        return f"G{interval_text(self.interval)}({self.child})"
+    letter: ClassVar[str] = "G"
 
 
 @dataclass(frozen=True)
-class Eventually(Formula):
+class Eventually(_OneChild):
     """F[a,b] child: robustness at t the max of the child's over [t + a, t + b].
 
     Example:
@@ -349,31 +375,11 @@ class Eventually(Formula):
         F(goal_distance < 0.1)
     """
 
-    child: Formula
-    interval: Interval = field(default=UNBOUNDED)
-    _level: ClassVar[int] = _UNARY
-
-    def __post_init__(self) -> None:
-        _formula(self.child, "Eventually")
-        _check_interval(self.interval, "Eventually")
-
-    def children_of(self) -> tuple[Formula, ...]:
-        return (self.child,)
-
-    @property
-    def temporal(self) -> bool:
-        return True
-
-    @property
-    def horizon(self) -> float | None:
-        return _later(self.interval, self.child.horizon)
-
-    def __str__(self) -> str:
-        return f"F{interval_text(self.interval)}({self.child})"
+    letter: ClassVar[str] = "F"
 
 
 @dataclass(frozen=True)
-class Until(Formula):
+class Until(Temporal):
     """left U[a,b] right: right holds at some t' in [t + a, t + b] and left holds at every
     sample from t up to, not including, t'.
 
@@ -386,93 +392,23 @@ class Until(Formula):
     left: Formula
     right: Formula
     interval: Interval = field(default=UNBOUNDED)
+    letter: ClassVar[str] = "U"
     _level: ClassVar[int] = _UNTIL
 
     def __post_init__(self) -> None:
-        _formula(self.left, "Until")
-        _formula(self.right, "Until")
+        operand(self.left, "Until")
+        operand(self.right, "Until")
         _check_interval(self.interval, "Until")
 
     def children_of(self) -> tuple[Formula, ...]:
         return (self.left, self.right)
 
     @property
-    def temporal(self) -> bool:
-        return True
-
-    @property
     def horizon(self) -> float | None:
         return _later(self.interval, _max_horizon((self.left, self.right)))
 
     def __str__(self) -> str:
-        operator = f"U{interval_text(self.interval)}"
-        return f"{_wrap(self.left, _UNTIL)} {operator} {_wrap(self.right, _UNTIL)}"
-
-
-def interval_text(interval: Interval) -> str:
-    """An operator's interval as written after G, F or U: nothing when [0, inf]."""
-    return "" if interval == UNBOUNDED else str(interval)
-
-
-def _check_name(name: object) -> None:
-    if not isinstance(name, str) or not NAME.match(name):
-        raise ValueError(
-            f"a signal's name must be an identifier ([A-Za-z_][A-Za-z0-9_]*), got {name!r}"
-        )
-    if name in KEYWORDS:
-        raise ValueError(
-            f"{name!r} is an operator of the text syntax (G, F, U); name the signal otherwise"
-        )
-
-
-@dataclass(frozen=True)
-class Signal:
-    """A named signal; compare it with a real number to get a `Predicate`. Made by `signal`."""
-
-    name: str
-
-    def __post_init__(self) -> None:
-        _check_name(self.name)
-
-    def _compare(self, op: str, threshold: object) -> Predicate:
-        if isinstance(threshold, bool) or not isinstance(threshold, numbers.Real):
-            raise TypeError(
-                f"signal({self.name!r}) {op} {threshold!r}: a predicate compares a signal with "
-                f"a real number (a Python int or float), got {type(threshold).__name__}"
-            )
-        return Predicate(self.name, op, float(threshold))
-
-    def __gt__(self, threshold: float) -> Predicate:
-        return self._compare(">", threshold)
-
-    def __ge__(self, threshold: float) -> Predicate:
-        return self._compare(">=", threshold)
-
-    def __lt__(self, threshold: float) -> Predicate:
-        return self._compare("<", threshold)
-
-    def __le__(self, threshold: float) -> Predicate:
-        return self._compare("<=", threshold)
-
-
-def signal(name: str) -> Signal:
-    """The signal `name`, to compare with a threshold: `signal("clearance") > 0.2`.
-
-    Args:
-        name: an identifier ([A-Za-z_][A-Za-z0-9_]*) other than G, F and U.
-
-    Returns:
-        A `Signal`; comparing it with >, >=, < or <= and a real number gives a `Predicate`
-        (`0.2 < signal("x")` is `signal("x") > 0.2`).
-
-    Example:
-        >>> from assay.stl import signal
-        >>> signal("clearance") > 0.2
-        Predicate(signal='clearance', op='>', threshold=0.2)
-        >>> print(1.5 >= signal("speed"))
-        speed <= 1.5
-    """
-    return Signal(name)
+        return f"{_wrap(self.left, _UNTIL)} {self.operator} {_wrap(self.right, _UNTIL)}"
 
 
 def implies(antecedent: Formula, consequent: Formula) -> Or:
@@ -483,66 +419,4 @@ def implies(antecedent: Formula, consequent: Formula) -> Or:
         >>> print(implies(signal("near") > 0, signal("speed") < 0.5))
         !(near > 0) | speed < 0.5
     """
-    return Or((Not(_formula(antecedent, "implies")), _formula(consequent, "implies")))
-
-
-class _Window:
-    """A temporal operator over a chosen interval: what `always[a, b]` returns."""
-
-    def __init__(self, operator: _Temporal, interval: Interval) -> None:
-        self._operator = operator
-        self._interval = interval
-
-    def __call__(self, *children: Formula) -> Formula:
-        return self._operator._build(children, self._interval)
-
-    def __repr__(self) -> str:
-        return f"{self._operator._name}[{self._interval.start!r}, {self._interval.end!r}]"
-
-
-class _Temporal:
-    """The temporal operators `always`, `eventually` (one formula) and `until` (two formulas).
-
-    Subscript with an interval for a bounded window, `always[0, 3](phi)` (`always[2, None]`
-    runs from 2 to the trace's end); call directly for the unbounded operator, to the end of
-    the trace: `always(phi)`, `until(phi, psi)`.
-
-    Example:
-        >>> from assay.stl import always, eventually, signal, until
-        >>> x, y = signal("x") > 0, signal("y") > 0
-        >>> print(always[0, 3](x) & eventually(y))
-        G[0,3](x > 0) & F(y > 0)
-        >>> print(until[0, 5](x, y))
-        x > 0 U[0,5] y > 0
-    """
-
-    def __init__(self, name: str, arity: int, kind: type) -> None:
-        self._name = name
-        self._arity = arity
-        self._kind = kind
-
-    def __getitem__(self, bounds: object) -> _Window:
-        if not isinstance(bounds, tuple) or len(bounds) != 2:
-            raise ValueError(
-                f"{self._name}[...] takes two bounds, {self._name}[start, end] (end None for "
-                f"the rest of the trace), got {self._name}[{bounds!r}]"
-            )
-        return _Window(self, Interval(*bounds))
-
-    def __call__(self, *children: Formula) -> Formula:
-        return self._build(children, UNBOUNDED)
-
-    def _build(self, children: tuple[Formula, ...], interval: Interval) -> Formula:
-        if len(children) != self._arity:
-            raise ValueError(
-                f"{self._name} takes {self._arity} formula(s), got {len(children)}: {children!r}"
-            )
-        return self._kind(*children, interval)
-
-    def __repr__(self) -> str:
-        return self._name
-
-
-always = _Temporal("always", 1, Always)
-eventually = _Temporal("eventually", 1, Eventually)
-until = _Temporal("until", 2, Until)
+    return Or((Not(operand(antecedent, "implies")), operand(consequent, "implies")))

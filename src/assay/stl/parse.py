@@ -19,9 +19,10 @@ one, run to the end of the trace.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from collections.abc import Mapping
+from typing import ClassVar
 
-from assay._text import parse_error
+from assay._text import Parser, Token, format_number, parse_error, tokens
 from assay.stl.formula import (
     KEYWORDS,
     Always,
@@ -33,12 +34,12 @@ from assay.stl.formula import (
     Or,
     Predicate,
     Until,
-    format_number,
     implies,
 )
 
 __all__ = ["parse"]
 
+# "x->y" is x, ->, y: a sign starts a number only before a digit or a point.
 _TOKEN = re.compile(
     r"""
     (?P<space>\s+)
@@ -49,69 +50,29 @@ _TOKEN = re.compile(
     re.VERBOSE,
 )
 _MIRROR = {">": "<", ">=": "<=", "<": ">", "<=": ">="}
-_DESCRIBE = {"number": "a number", "name": "a signal name", "end": "end of text"}
 
 
-@dataclass(frozen=True)
-class _Token:
-    kind: str  # "number", "name", "keyword", "symbol" or "end"
-    text: str
-    offset: int
+def _tokens(text: str) -> list[Token]:
+    """The tokens of a formula, G, F and U of kind "keyword"; a character of no token fails."""
+    found = tokens(text, _TOKEN)
+    for token in found:
+        if token.kind == "other":
+            raise parse_error(
+                text, token.offset, "a name, a number or an operator", repr(token.text)
+            )
+    return [
+        Token("keyword", token.text, token.offset)
+        if token.kind == "name" and token.text in KEYWORDS
+        else token
+        for token in found
+    ]
 
 
-def _tokens(text: str) -> list[_Token]:
-    tokens: list[_Token] = []
-    offset = 0
-    while offset < len(text):
-        # "x->y" is x, ->, y: an arrow is never the sign of a number.
-        if text.startswith("->", offset):
-            tokens.append(_Token("symbol", "->", offset))
-            offset += 2
-            continue
-        found = _TOKEN.match(text, offset)
-        if found is None:
-            raise parse_error(text, offset, "a name, a number or an operator", f"{text[offset]!r}")
-        kind = found.lastgroup
-        assert kind is not None
-        if kind != "space":
-            word = found.group()
-            if kind == "name" and word in KEYWORDS:
-                kind = "keyword"
-            tokens.append(_Token(kind, word, offset))
-        offset = found.end()
-    tokens.append(_Token("end", "", len(text)))
-    return tokens
+class _Parser(Parser):
+    nouns: ClassVar[Mapping[str, str]] = {"number": "a number", "name": "a signal name"}
 
-
-class _Parser:
     def __init__(self, text: str) -> None:
-        self.text = text
-        self.tokens = _tokens(text)
-        self.index = 0
-
-    @property
-    def token(self) -> _Token:
-        return self.tokens[self.index]
-
-    def fail(self, expected: str, token: _Token | None = None) -> ValueError:
-        token = self.token if token is None else token
-        found = _DESCRIBE["end"] if token.kind == "end" else repr(token.text)
-        if token.kind in ("number", "name"):
-            found = f"{_DESCRIBE[token.kind]} {token.text!r}"
-        return parse_error(self.text, token.offset, expected, found)
-
-    def accept(self, *texts: str) -> _Token | None:
-        if self.token.kind in ("symbol", "keyword") and self.token.text in texts:
-            token = self.token
-            self.index += 1
-            return token
-        return None
-
-    def expect(self, text: str) -> _Token:
-        token = self.accept(text)
-        if token is None:
-            raise self.fail(repr(text))
-        return token
+        super().__init__(text, _tokens(text))
 
     def formula(self) -> Formula:
         left = self.disjunction()
@@ -183,10 +144,7 @@ class _Parser:
         if token.kind == "number":
             threshold = self.number()
             op = self.comparison()
-            name = self.token
-            if name.kind != "name":
-                raise self.fail("a signal name")
-            self.index += 1
+            name = self.take("name", "a signal name")
             return Predicate(name.text, _MIRROR[op], threshold)
         raise self.fail("a formula (a predicate such as x > 0, '(', '!', 'G' or 'F')")
 
@@ -197,13 +155,10 @@ class _Parser:
         return token.text
 
     def number(self) -> float:
-        token = self.token
-        if token.kind != "number":
-            raise self.fail("a number")
+        token = self.take("number", "a number")
         value = float(token.text)
         if value in (float("inf"), float("-inf")):
-            raise self.fail("a finite number")
-        self.index += 1
+            raise self.fail("a finite number", token)
         return value
 
 

@@ -29,33 +29,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from assay.stl.formula import (
-    Always,
-    And,
-    Eventually,
-    Formula,
-    Interval,
-    Not,
-    Or,
-    Predicate,
-    Until,
-    format_number,
-    interval_text,
-)
+from assay._text import format_number
+from assay.stl.formula import Always, And, Eventually, Formula, Not, Or, Predicate, Temporal, Until
 
 __all__ = ["robustness", "smooth_error_bound"]
 
-_Window = Always | Eventually | Until
-_LETTER = {Always: "G", Eventually: "F", Until: "U"}
 _Op = Callable[[Array, Array], Array]
 
 
 def _seconds(value: float) -> str:
     return f"{value:.12g}"
-
-
-def _label(node: _Window) -> str:
-    return f"{_LETTER[type(node)]}{interval_text(node.interval)}"
 
 
 def _positive(value: object, what: str, hint: str) -> float:
@@ -80,7 +63,7 @@ def _check_formula(formula: object) -> Formula:
     return formula
 
 
-def _steps(node: _Window, dt: float) -> tuple[int, int | None]:
+def _steps(node: Temporal, dt: float) -> tuple[int, int | None]:
     """The interval of `node` in samples; ValueError unless its ends are whole steps of dt."""
 
     def whole(value: float) -> int:
@@ -88,13 +71,13 @@ def _steps(node: _Window, dt: float) -> tuple[int, int | None]:
         count = round(steps)
         if abs(steps - count) > 1e-9 * max(1.0, abs(steps)):
             raise ValueError(
-                f"{_label(node)}: {format_number(value)} s is not a whole number of steps of "
+                f"{node.operator}: {format_number(value)} s is not a whole number of steps of "
                 f"dt={format_number(dt)} s; use interval ends that are multiples of dt (or a dt "
                 "that divides them)"
             )
         return count
 
-    interval: Interval = node.interval
+    interval = node.interval
     return whole(interval.start), None if interval.end is None else whole(interval.end)
 
 
@@ -106,7 +89,7 @@ def _horizon_steps(node: Formula, dt: float) -> int | None:
     if any(child is None for child in children):
         return None
     deepest = max(child for child in children if child is not None)
-    if isinstance(node, Always | Eventually | Until):
+    if isinstance(node, Temporal):
         end = _steps(node, dt)[1]
         return None if end is None else end + deepest
     return deepest
@@ -124,8 +107,8 @@ def _check_fits(formula: Formula, dt: float, samples: int) -> None:
             )
         return
 
-    def visit(node: Formula, length: int, outer: _Window | None) -> None:
-        if isinstance(node, Always | Eventually | Until):
+    def visit(node: Formula, length: int, outer: Temporal | None) -> None:
+        if isinstance(node, Temporal):
             start, end = _steps(node, dt)
             need = length + (start if end is None else end)
             if need > samples:
@@ -141,7 +124,7 @@ def _check_fits(formula: Formula, dt: float, samples: int) -> None:
 
 
 def _too_short(
-    node: _Window, need: int, samples: int, dt: float, outer: _Window | None
+    node: Temporal, need: int, samples: int, dt: float, outer: Temporal | None
 ) -> ValueError:
     if outer is None:
         return ValueError(
@@ -150,10 +133,10 @@ def _too_short(
             "or shorten the formula's windows"
         )
     return ValueError(
-        f"{node} lies under the unbounded {_label(outer)}, which evaluates it at every sample "
+        f"{node} lies under the unbounded {outer.operator}, which evaluates it at every sample "
         f"to the trace's last, and there its window reaches {need - samples} samples "
         f"({_seconds((need - samples) * dt)} s) past the trace's end ({samples} samples at "
-        f"dt={format_number(dt)}); give {_label(outer)} a bounded interval"
+        f"dt={format_number(dt)}); give {outer.operator} a bounded interval"
     )
 
 
@@ -307,7 +290,7 @@ class _Evaluator:
             "And, Or, Always, Eventually, Until); build formulas from those"
         )
 
-    def child_length(self, node: _Window, length: int) -> tuple[int, int, int | None]:
+    def child_length(self, node: Temporal, length: int) -> tuple[int, int, int | None]:
         start, end = _steps(node, self.dt)
         return (self.samples if end is None else length + end), start, end
 
@@ -489,7 +472,7 @@ def smooth_error_bound(formula: Formula, dt: float, temperature: float, steps: i
         below = max((bound(child) for child in node.children_of()), default=0.0)
         if isinstance(node, And | Or):
             return below + tau * math.log(len(node.children))
-        if isinstance(node, Always | Eventually | Until):
+        if isinstance(node, Temporal):
             start, end = _steps(node, dt)
             width = samples - start if end is None else end - start + 1
             added = math.log(width)

@@ -1,0 +1,454 @@
+"""The `assay` command's subcommands: each reads its arguments, calls the library and prints.
+
+One `command_NAME(args) -> exit status` per subcommand of `assay.cli.build_parser`. The
+settings are checked by the library's rules (`assay.run_settings.check_settings`) before any
+work; the libraries they call are imported when the command runs, so that `assay --help`
+starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from assay._cli_args import (
+    UsageError,
+    executor,
+    fit_settings,
+    optimize_settings,
+    parents,
+    problem_of,
+    problem_options,
+    run_config,
+    seeds,
+)
+from assay._cli_output import (
+    battery_table,
+    interrupted,
+    objective_rows,
+    print_candidates,
+    print_design,
+    table,
+)
+
+__all__ = [
+    "command_ablate",
+    "command_cases",
+    "command_certify",
+    "command_coverage",
+    "command_fit_gev",
+    "command_new",
+    "command_optimize",
+    "command_report",
+    "command_run",
+    "command_sensitivity",
+    "command_sweep",
+]
+
+
+def command_cases(args: argparse.Namespace) -> int:
+    """`assay cases`: the built-in cases and what each is."""
+    from assay.cases import CASES, load_case
+
+    rows = [(name, load_case(name).description) for name in sorted(CASES)]
+    print(table(rows, ("case", "what")))
+    return 0
+
+
+def command_optimize(args: argparse.Namespace) -> int:
+    """`assay optimize`: optimize a case's design and write the run directory's optimization."""
+    from assay._keys import optimization_key
+    from assay.optimize import Status, optimize
+    from assay.run_settings import check_output, check_settings
+    from assay.runs import write_optimization
+
+    settings = optimize_settings(args)
+    check_settings(**settings, seed=args.seed)
+    problem = problem_of(args)
+    check_settings(problem, method=args.method, risk=args.risk)
+    out = check_output(args.out)
+    result = optimize(
+        problem,
+        key=optimization_key(args.seed),
+        checkpoint=out / "optimize-checkpoint.npz",
+        **settings,
+    )
+    write_optimization(out, problem, result, args.case, problem_options(args))
+    print(table(objective_rows(result), ("", "initial", "optimized")))
+    print(
+        f"{result.status} after {result.iterations} iterations ({result.evaluations} evaluations) "
+        f"in {result.run_time:.2f} s, {result.compile_time:.2f} s of it compiling"
+    )
+    if result.status is Status.INTERRUPTED:
+        print(f"interrupted: run the same command again to resume from {out}")
+        return 130
+    print_design(problem, problem.design, result.design, out)
+    print(f"wrote {out}/design.json, history.csv, optimize.json")
+    return 0
+
+
+def command_run(args: argparse.Namespace) -> int:
+    """`assay run`: optimize, certify the initial and the optimized design, write figures."""
+    from assay.pipeline import run
+    from assay.progress import simulation_progress
+    from assay.runs import load_design
+
+    config = run_config(args)
+    out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}")
+    problem = config.validate(out)  # before a cluster starts; `run` checks again, at no cost
+    cluster = executor(args)
+    try:
+        if cluster is None:
+            summary = run(config, out, progress=simulation_progress(args.quiet))
+        else:
+            with cluster:
+                summary = run(
+                    config, out, progress=simulation_progress(args.quiet), executor=cluster
+                )
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; what was done is saved in {out}/. Resume with: "
+            f"assay run --config {out}/config.toml --out {out}",
+            file=sys.stderr,
+        )
+        return 130
+    initial, optimized = summary["initial"], summary["optimized"]
+    metric = summary["metric"]
+    print(
+        table(
+            [
+                ("mean cost", initial["mean"], optimized["mean"]),
+                ("variance of cost", initial["variance"], optimized["variance"]),
+                (f"97% bound on {metric}", initial["bound"], optimized["bound"]),
+            ],
+            ("", "initial", "optimized"),
+        )
+    )
+    if summary["improvement"] is not None:
+        print(f"improvement (initial bound / optimized bound): {summary['improvement']:.2f}x")
+    if summary.get("candidates"):
+        print_candidates(summary["candidates"], metric)
+    timings = summary["timings"]
+    print(
+        f"times: compile {timings['compile']:.1f} s, optimize {timings['optimize']:.1f} s "
+        f"(compile included), certify {timings['certify']:.1f} s"
+    )
+    print_design(problem, problem.design, load_design(out / "design.json", problem), out)
+    print(summary["statements"]["optimized"])
+    print(f"wrote {out}/")
+    return 0
+
+
+def command_ablate(args: argparse.Namespace) -> int:
+    """`assay ablate`: the run's optimization again with FD gradients and with the mean alone."""
+    from assay.pipeline import ablate
+
+    config = run_config(args)
+    out = Path(args.out or f"runs/{Path(config.case.split(':')[0]).stem}-ablation")
+    config.validate(out)  # before a cluster starts; `ablate` checks again, at no cost
+    cluster = executor(args)
+    try:
+        if cluster is None:
+            rows = ablate(config, out)
+        else:
+            with cluster:
+                rows = ablate(config, out, executor=cluster)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; finished runs are kept in {out}/ablation.json. Resume with the same "
+            f"command (--out {out})",
+            file=sys.stderr,
+        )
+        return 130
+    print(
+        table(
+            [
+                (r["run"], r["mean"], r["variance"], r["wall_time"], r["evaluations"], r["status"])
+                for r in rows
+            ],
+            ("run", "mean cost", "variance", "wall time (s)", "evaluations", "status"),
+        )
+    )
+    print(f"wrote {out}/ablation.json")
+    return 0
+
+
+def _certify_common(args: argparse.Namespace, kind: str) -> int:
+    """`assay certify` (`kind` "worst-case") and `assay sensitivity`: one certificate of a
+    case's design, on the streams of `assay run` with the same seed."""
+    import dataclasses
+
+    from assay import _keys
+    from assay.cases import certified_metric, load_case
+    from assay.certify.certificate import certify, sensitivity
+    from assay.certify.folders import certificate_folder
+    from assay.certify.varied import varied_names
+    from assay.progress import SimulationProgress
+    from assay.run_config import certificate_options, problem_spec
+    from assay.run_settings import check_output, check_settings
+    from assay.runs import read_design
+
+    names = ("metric", "blocks", "block_size", "holdout", "threshold", "precision", "fit")
+    settings = fit_settings(args, (*names, "content", "confidence", "seed"))
+    check_settings(**settings)
+    problem = problem_of(args)
+    check_settings(problem, metric=args.metric)
+    metric = certified_metric(args.case, args.metric, problem, requirement=args.spec)
+    design = problem.design
+    code_changes: tuple[str, ...] = ()
+    if args.design:
+        found = read_design(args.design, problem, allow_code_change=args.allow_code_change)
+        design, code_changes = found.design, found.code_changes
+    chosen = None
+    if kind == "sensitivity":
+        chosen = varied_names(problem, args.vary or None, load_case(args.case).sensitivity)
+    vary = chosen.vary if chosen is not None else None
+    # The certificate's folder is made when the first blocks are saved, so a command refused
+    # before then leaves nothing behind.
+    out = check_output(
+        args.out
+        or certificate_folder(
+            args.command,
+            args.case,
+            problem_options(args),
+            problem,
+            design,
+            metric=metric,
+            vary=vary,
+            seed=args.seed,
+            block_size=args.block_size,
+            precision=args.precision,
+            spec=args.spec,
+        )
+    )
+    # The streams of `assay run` with this seed: the same blocks, and a fit key that is no
+    # block's key.
+    stream = _keys.sensitivity_key if kind == "sensitivity" else _keys.certification_key
+    common = dict(
+        progress=None if args.quiet else SimulationProgress(kind),
+        executor=executor(args),
+        # A problem with a --spec requirement is sent to remote workers by value.
+        problem_spec=problem_spec(args.case, problem_options(args), args.spec),
+        key=stream(args.seed),
+        metric=metric,
+        store=out / f"maxima-{kind}.npz",
+        threshold=args.threshold,
+        **certificate_options(settings),
+    )
+    try:
+        if chosen is not None:
+            certificate = sensitivity(
+                problem, design, vary=chosen.vary, nominal=chosen.nominal, **common
+            )
+            extra: dict[str, Any] = {"slope_norm": chosen.norm}
+        else:
+            certificate = certify(problem, design, **common)
+            extra = {}
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; the finished blocks are saved in {out}/. Run the same command "
+            "again to resume.",
+            file=sys.stderr,
+        )
+        return 130
+    if code_changes:
+        # The design file was written for this problem before its code changed: say so.
+        extra["design_file_code_changes"] = list(code_changes)
+    if extra:
+        provenance = {**certificate.provenance, **extra}
+        certificate = dataclasses.replace(certificate, provenance=provenance)
+    path = certificate.save(out / f"certificate-{kind}.json")
+    print(certificate.summary_table())
+    if chosen is not None:
+        print(f"||Δφ||: {chosen.norm}" + (f"; {chosen.caution}" if chosen.caution else ""))
+    print(f"wrote {path}")
+    return 0
+
+
+def command_certify(args: argparse.Namespace) -> int:
+    """`assay certify`: bound the worst case of a metric (Algorithm 1)."""
+    return _certify_common(args, "worst-case")
+
+
+def command_sensitivity(args: argparse.Namespace) -> int:
+    """`assay sensitivity`: bound the sensitivity to exogenous names (Algorithm 2)."""
+    return _certify_common(args, "sensitivity")
+
+
+def command_fit_gev(args: argparse.Namespace) -> int:
+    """`assay fit-gev`: fit a GEV to a column of maxima in a CSV file."""
+    from assay._keys import fit_key
+    from assay.certify.gev import fit_gev
+    from assay.certify.maxima_csv import read_maxima_csv
+    from assay.run_settings import check_settings
+
+    check_settings(**fit_settings(args, ("content", "confidence", "seed")))
+    values = read_maxima_csv(args.file, args.column, negate=args.negate)
+    fit = fit_gev(values, args.method, key=fit_key(args.seed))
+    bound = fit.bound(content=args.level, confidence=args.level)
+    record = {
+        "mu": fit.mu,
+        "sigma": fit.sigma,
+        "xi": fit.xi,
+        "se_mu": fit.se_mu,
+        "se_sigma": fit.se_sigma,
+        "se_xi": fit.se_xi,
+        "nll": fit.nll,
+        "bound": bound,
+    }
+    if args.json:
+        import json
+
+        print(json.dumps(record))
+        return 0
+    print(
+        table(
+            [
+                ("mu", fit.mu, fit.se_mu),
+                ("sigma", fit.sigma, fit.se_sigma),
+                ("xi", fit.xi, fit.se_xi),
+            ],
+            ("parameter", "estimate", "standard error"),
+        )
+    )
+    print(f"negative log-likelihood: {fit.nll:.6g}  ({fit.n} values, {args.method})")
+    print(
+        f"{args.level:.0%}/{args.level:.0%} upper tolerance bound: {bound:.6g} "
+        f"(P(xi < 0) = {fit.prob_bounded():.3f})"
+    )
+    for warning in fit.warnings:
+        print(f"warning: {warning}")
+    return 0
+
+
+def command_coverage(args: argparse.Namespace) -> int:
+    """`assay coverage`: how often the bounds hold on parents of known quantiles."""
+    from assay.certify.coverage import PARENTS
+    from assay.certify.studies import coverage_studies
+    from assay.run_settings import check_output, check_settings
+
+    settings = fit_settings(args, ("blocks", "block_size", "content", "confidence", "seed"))
+    check_settings(**settings)
+    if args.repetitions < 1:
+        raise UsageError(f"--repetitions must be an integer >= 1, got {args.repetitions}")
+    if args.battery is not None:
+        return _battery(args)
+    named = parents(args.parents, list(PARENTS))
+    out = check_output(args.out, kind="file") if args.out else None
+    try:
+        results = coverage_studies(
+            named,
+            repetitions=args.repetitions,
+            method=args.method,
+            executor=executor(args),
+            store=out,
+            **settings,
+        )
+    except KeyboardInterrupt:
+        return interrupted(out, "parents")
+    rows = []
+    for parent, result in results.items():
+        for rule, row in result["rules"].items():
+            interval = f"[{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
+            rows.append(
+                (parent, rule, row["fraction"], interval, row["absent"], row["median_ratio"])
+            )
+    print(
+        table(
+            rows,
+            ("parent", "rule", "coverage", "95% interval", "absent", "median bound / truth"),
+        )
+    )
+    if out is not None:
+        print(f"wrote {out}")
+    return 0
+
+
+def _battery(args: argparse.Namespace) -> int:
+    """`assay coverage --battery NAME`: the stated bound on every parent, block size and count."""
+    from assay.certify.coverage import BATTERIES
+    from assay.certify.studies import read_battery_store, run_stored_battery
+    from assay.run_settings import check_output
+
+    out = check_output(args.out, kind="file") if args.out else None
+    done = read_battery_store(out, args.battery, level=args.level, seed=args.seed)
+    named, sizes, counts, repetitions = BATTERIES[args.battery]
+    print(
+        f"battery {args.battery!r}: {len(named)} parents x block sizes {list(sizes)} x "
+        f"blocks {list(counts)}, {repetitions} certificates each"
+        + (f"; {len(done)} cells resumed from {out}" if done else ""),
+        file=sys.stderr,
+    )
+    try:
+        cells = run_stored_battery(
+            args.battery, seed=args.seed, level=args.level, store=out, done=done
+        )
+    except KeyboardInterrupt:
+        return interrupted(out, "cells")
+    print(battery_table(cells))
+    if out is not None:
+        print(f"wrote {out}")
+    return 0
+
+
+def command_sweep(args: argparse.Namespace) -> int:
+    """`assay sweep`: optimize once per seed and tabulate the results."""
+    from assay._io import atomic_write_json
+    from assay._keys import SEED_LIMIT
+    from assay.run_settings import check_output, check_settings
+    from assay.sweep import sweep
+
+    settings = optimize_settings(args)
+    check_settings(**settings)
+    chosen = seeds(args.seeds)
+    bad = [seed for seed in chosen if not 0 <= seed < SEED_LIMIT]
+    if bad:
+        raise UsageError(f"--seeds must be integers in [0, 2**63), got {bad}")
+    if args.out:
+        check_output(args.out, kind="file")
+    cluster = executor(args)
+    try:
+        result = sweep(
+            args.case,
+            problem_options(args),
+            chosen,
+            executor=cluster,
+            store=args.out,
+            **settings,
+        )
+    except KeyboardInterrupt:
+        return interrupted(args.out, "seeds")
+    print(
+        table(
+            [
+                (r.seed, r.objective, r.mean, r.variance, r.status, r.iterations, r.time)
+                for r in result.rows
+            ],
+            ("seed", "objective", "mean", "variance", "status", "iterations", "time (s)"),
+        )
+    )
+    print(f"best: seed {result.best.seed}; {len(chosen)} runs in {result.wall_time:.1f} s")
+    if args.out:
+        atomic_write_json(Path(args.out), result.to_dict())
+        print(f"wrote {args.out}")
+    return 0
+
+
+def command_report(args: argparse.Namespace) -> int:
+    """`assay report`: rebuild report.html of a run directory."""
+    from assay.report.html import write_report
+
+    print(f"wrote {write_report(args.run_dir)}")
+    return 0
+
+
+def command_new(args: argparse.Namespace) -> int:
+    """`assay new`: write a commented problem file to start from."""
+    from assay.new import write_problem_template
+
+    path = Path(args.name if args.name.endswith(".py") else f"{args.name}.py")
+    write_problem_template(path)
+    print(f"wrote {path}: edit it, then run `assay run {path}:make`")
+    return 0
