@@ -1,6 +1,13 @@
 """Run JAX strictly everywhere pytest looks (tests and docstring examples)."""
 
+import os
+import tempfile
+
 import jax
+
+# The session's own cache on disk (assay._disk_cache), shared with the commands the tests run in
+# subprocesses: a test never reads a user's cache, and never writes into it.
+os.environ["ASSAY_CACHE_DIR"] = tempfile.mkdtemp(prefix="assay-test-cache-")
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_enable_x64", True)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -35,6 +36,8 @@ import jax
 import numpy as np
 import scipy.stats
 
+from assay._disk_cache import cached_array, code_identity
+from assay.certify import batched, gev_distribution, gev_likelihood
 from assay.certify.batched import BatchFit, fit_gev_batch, profile_excess, quantile_upper_limit
 from assay.certify.gev import gev_quantile, gev_sample, order_statistic_index
 from assay.certify.records import Record
@@ -108,8 +111,22 @@ def rule_description(rule: str) -> str:
 
 
 @functools.cache
+def _calibration_identity() -> str:
+    """What the calibration's numbers depend on beyond their arguments: this module (its seed,
+    replicates and grid), the batched fits and the GEV's distribution and likelihood."""
+    return code_identity(sys.modules[__name__], batched, gev_distribution, gev_likelihood)
+
+
+@functools.cache
 def _grid_roots(index: int, n: int, content: float) -> np.ndarray:
-    """The bootstrap's signed roots at shape `_CAL_GRID[index]`, sorted (computed once)."""
+    """The bootstrap's signed roots at shape `_CAL_GRID[index]`, sorted: computed once per
+    process and kept on disk (`assay._disk_cache`) for the next."""
+    name = f"calibration/{_calibration_identity()}/roots-n{n}-p{content!r}-i{index}"
+    return cached_array(name, functools.partial(_bootstrap_roots, index, n, content))
+
+
+def _bootstrap_roots(index: int, n: int, content: float) -> np.ndarray:
+    """`_grid_roots` computed: 1,000 GEV(0, 1, xi) samples of `n` maxima, fitted."""
     xi = float(_CAL_GRID[index])
     key = jax.random.fold_in(jax.random.fold_in(jax.random.key(_CAL_SEED), n), index)
     with jax.enable_x64(True):
