@@ -169,7 +169,7 @@ def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypat
 
     out = tmp_path / "coverage.json"
     argv = ["--quiet", "coverage", "--parents", "gev0,normal", "--repetitions", "4"]
-    argv += ["--blocks", "30", "--block-size", "50", "--out", str(out)]
+    argv += ["--blocks", "20", "--block-size", "50", "--out", str(out)]
     real_study = study_module.coverage_study
     studied = []
 
@@ -196,11 +196,19 @@ def test_coverage_keeps_finished_parents_and_resumes(capsys, tmp_path, monkeypat
     assert status == 0 and studied == ["normal"]
     saved = json.loads(out.read_text())
     assert sorted(saved) == ["gev0", "normal"]
-    assert "gev0" in stdout and "normal" in stdout
+    assert "gev0" in stdout and "normal" in stdout and "guarded (stated)" in stdout
 
+    # A parent studied alone has the key it had beside another: the store serves it.
     studied.clear()
-    status, _, _ = run(capsys, *argv[:-2], "--seed", "1", "--out", str(out))
-    assert status == 0 and studied == ["gev0", "normal"]
+    status, _, _ = run(capsys, *argv[:3], "normal", *argv[4:])
+    assert status == 0 and studied == []
+
+    # Another seed does not match the store: refused before any work, saying what to do.
+    saved_text = out.read_text()
+    status, _, err = run(capsys, *argv[:-2], "--seed", "1", "--out", str(out))
+    assert status == 2 and studied == []
+    assert "seed 0 (not 1)" in err and "delete the file or choose another --out" in err
+    assert out.read_text() == saved_text
 
 
 # --- arguments are checked before any work ------------------------------------------------------

@@ -326,6 +326,7 @@ def command_fit_gev(args: argparse.Namespace) -> int:
 def command_coverage(args: argparse.Namespace) -> int:
     """`assay coverage`: how often the bounds hold on parents of known quantiles."""
     from assay.certify.coverage import PARENTS
+    from assay.certify.rules import STATED_RULE
     from assay.certify.studies import coverage_studies
     from assay.run_settings import check_output, check_settings
 
@@ -352,8 +353,9 @@ def command_coverage(args: argparse.Namespace) -> int:
     for parent, result in results.items():
         for rule, row in result["rules"].items():
             interval = f"[{row['ci_low']:.3f}, {row['ci_high']:.3f}]"
+            name = f"{rule} (stated)" if rule == STATED_RULE else rule
             rows.append(
-                (parent, rule, row["fraction"], interval, row["absent"], row["median_ratio"])
+                (parent, name, row["fraction"], interval, row["absent"], row["median_ratio"])
             )
     print(
         table(

@@ -128,7 +128,8 @@ def figures_key(seed: int) -> jax.Array:
 
 
 def coverage_key(seed: int, parent: int) -> jax.Array:
-    """The key of the `parent`-th parent of `assay coverage` (repetition `r` folds in `r`).
+    """The key of parent number `parent` of `assay.certify.coverage.PARENTS` in `assay
+    coverage` (repetition `r` folds in `r`).
 
     Example:
         >>> coverage_key(0, 2).shape

@@ -55,6 +55,23 @@ def test_small_study_and_validation():
         coverage_study("gev0", key=jax.random.key(0), method="moments")
 
 
+def test_a_study_measures_the_stated_rule_as_a_certificate_states_it():
+    from assay.certify.coverage_parents import exact_maxima
+    from assay.certify.rules import guarded_bounds
+
+    key = jax.random.key(8)
+    r = coverage_study("normal", key=key, block_size=50, blocks=20, repetitions=4)
+    assert list(r.rules) == ["guarded", "calibrated", "coherent", "paper", "order"]
+    maxima = exact_maxima(PARENTS["normal"], key=key, repetitions=4, blocks=20, n=50)
+    stated = guarded_bounds(maxima, 0.97, 0.97)
+    # 20 blocks are too few for the order statistic: each stated number is the GEV's.
+    assert [s.rule for s in stated] == ["calibrated"] * 4
+    assert r.rules["guarded"].present == 4
+    assert r.rules["guarded"].holding == sum(s.bound >= r.true_quantile for s in stated)
+    ratios = [s.bound / r.true_quantile for s in stated]
+    assert r.rules["guarded"].median_ratio == pytest.approx(float(np.median(ratios)), rel=1e-12)
+
+
 def test_a_method_value_studies_as_its_name():
     study = dict(key=jax.random.key(5), repetitions=3, blocks=30, rules=("coherent", "paper"))
     by_name = coverage_study("gev0", method="mle", **study)

@@ -114,6 +114,19 @@ def test_a_shape_below_minus_one_half_states_the_order_statistic():
     assert all(s.rule == "order" and s.bound == s.order for s in shaped)
 
 
+def test_a_row_of_one_value_gets_the_constant_bound_among_fitted_rows():
+    # A saturated metric's certificate (every maximum at the limit) beside ordinary ones: the
+    # atom is bounded as a certificate bounds it, and the other rows as if fitted alone.
+    data = np.array(gev_sample(jax.random.key(3), 0.0, 1.0, 0.1, (3, 200)))
+    data[1] = 2.5
+    rows = guarded_bounds(data, 0.97, 0.97, crit=fixed_crit)
+    assert rows[1] == rules.constant_bound(data[1], 0.97, 0.97) and rows[1].bound == 2.5
+    for row in (0, 2):
+        assert rows[row] == guarded_bounds(data[row : row + 1], 0.97, 0.97, crit=fixed_crit)[0]
+    (few,) = guarded_bounds(np.full((1, 50), 2.5), 0.97, 0.97, crit=fixed_crit)
+    assert few.bound is None and "too few" in few.reason
+
+
 def test_clopper_pearson_matches_scipy():
     for k, n in ((0, 50), (3, 1000), (50, 50), (17, 400)):
         ci = scipy.stats.binomtest(k, n).proportion_ci(confidence_level=0.97, method="exact")

@@ -7,8 +7,8 @@ CDF F^n, so B holds exactly when ``F(B)^n >= content``, i.e. when B is at least 
 fraction of bounds that hold estimates the real confidence; a sound rule reaches ``confidence``.
 
 The parents and their exact block maxima are in `assay.certify.coverage_parents`; this module
-holds the studies: `coverage_study` (several bound rules on one parent) and the batteries of
-the stated bound (`battery_cell`, `run_battery`).
+holds the studies: `coverage_study` (several bound rules on one parent, the stated one first)
+and the batteries of the stated bound (`battery_cell`, `run_battery`).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 from assay._types import Key
 from assay.certify.coverage_parents import PARENTS, Parent, _repetition_keys, exact_maxima
 from assay.certify.fit_methods import FitMethod, choose_fit_method
-from assay.certify.gev import Rule, fit_gev
+from assay.certify.gev import fit_gev
 from assay.certify.planning import TOP_VALUES
 from assay.certify.pot import fit_pot, top_order_statistics
 from assay.certify.rules import clopper_pearson, guarded_bounds
@@ -34,6 +34,7 @@ from assay.certify.rules import clopper_pearson, guarded_bounds
 __all__ = [
     "BATTERIES",
     "PARENTS",
+    "STUDY_RULES",
     "BatteryCell",
     "CoverageResult",
     "Parent",
@@ -45,6 +46,12 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+STUDY_RULES = ("guarded", "calibrated", "coherent", "paper", "order")
+"""The rules `coverage_study` can measure: the stated one (`"guarded"`), the calibrated GEV
+bound alone (where the stated rule computes it), and `GEVFit.bound`'s three."""
+_FIT_RULES = ("coherent", "paper", "order")
+"""The study's rules that `GEVFit.bound` computes from each repetition's own fit."""
+
 
 @dataclass(frozen=True)
 class RuleCoverage:
@@ -54,7 +61,7 @@ class RuleCoverage:
         rule: the bound rule.
         holding: bounds that held.
         present: bounds computed (repetitions minus absent).
-        absent: repetitions with no bound (order rule with too few blocks).
+        absent: repetitions with no bound (e.g. the order rule with too few blocks).
         fraction: holding / present (NaN when none present).
         ci_low: Clopper-Pearson 95% lower limit of the coverage.
         ci_high: Clopper-Pearson 95% upper limit.
@@ -121,11 +128,18 @@ def _fit_bounds(
     """Fit and bound each repetition's maxima (an executor task; `context` is unused)."""
     maxima, key_data, (method, rules, content, confidence, key_impl) = item
     bounds: dict[str, list[float | None]] = {rule: [] for rule in rules}
-    for rep in range(maxima.shape[0]):
+    if {"guarded", "calibrated"} & set(rules):
+        for stated in guarded_bounds(maxima, content, confidence):
+            if "guarded" in bounds:
+                bounds["guarded"].append(stated.bound)
+            if "calibrated" in bounds:
+                bounds["calibrated"].append(stated.calibrated)
+    fitted = [rule for rule in rules if rule in _FIT_RULES]
+    for rep in range(maxima.shape[0] if fitted else 0):
         rep_key = jax.random.wrap_key_data(key_data[rep], impl=key_impl)
         fit_key = jax.random.fold_in(rep_key, 1) if method.needs_key else None
         fit = fit_gev(maxima[rep], method, key=fit_key)
-        for rule in rules:
+        for rule in fitted:
             bounds[rule].append(fit.bound(content, confidence, rule))  # type: ignore[arg-type]
         logger.debug("coverage repetition %d of a task done", rep)
     return bounds
@@ -141,13 +155,15 @@ def coverage_study(
     content: float = 0.97,
     confidence: float = 0.97,
     method: str | FitMethod = "mle",
-    rules: Sequence[Rule] = ("coherent", "paper", "order"),
+    rules: Sequence[str] = STUDY_RULES,
     executor: Any = None,
 ) -> CoverageResult:
     """Fraction of certificates whose bound holds, on a parent with known block maxima.
 
     Each repetition draws ``blocks`` exact block maxima (``block_size`` draws each), fits a GEV
-    and computes each rule's bound; a bound holds when ``F(B)^block_size >= content``.
+    and computes each rule's bound; a bound holds when ``F(B)^block_size >= content``. The
+    stated rule, ``"guarded"``, is what a certificate states (`assay.certify.rules`); the others
+    are measured beside it.
 
     Args:
         parent: a name in `PARENTS` or a `Parent`.
@@ -159,7 +175,9 @@ def coverage_study(
         confidence: nominal confidence, in (0, 1).
         method: the fitting method, `MLE()` or `Bayes(...)`, or its name, ``"mle"`` or
             ``"bayes"`` (Bayes is slow: one NUTS run per repetition).
-        rules: bound rules to evaluate.
+        rules: bound rules to evaluate, from `STUDY_RULES` (``"guarded"`` and
+            ``"calibrated"`` are the maximum-likelihood rules of `assay.certify.rules` whatever
+            the method; ``"coherent"`` is the method's own).
         executor: `None` fits every repetition here; an `assay.executors` executor (e.g.
             `RayExecutor`) fits groups of repetitions as tasks. The maxima are drawn here, so
             the result is identical on the same platform.
@@ -191,9 +209,9 @@ def coverage_study(
         raise ValueError(
             f"content must be in (0, 1] and confidence in (0, 1), got {content!r}, {confidence!r}"
         )
-    unknown = set(rules) - {"coherent", "paper", "order"}
-    if unknown:
-        raise ValueError(f"unknown rules {sorted(unknown)}; expected coherent, paper or order")
+    unknown = set(rules) - set(STUDY_RULES)
+    if unknown or not rules:
+        raise ValueError(f"rules must be some of {', '.join(STUDY_RULES)}, got {list(rules)!r}")
     chosen = choose_fit_method(method)
 
     keys = _repetition_keys(key, repetitions)
@@ -219,22 +237,7 @@ def coverage_study(
         for rule in rules:
             bounds[rule].extend(part[rule])
 
-    out: dict[str, RuleCoverage] = {}
-    for rule in rules:
-        present = np.array([b for b in bounds[rule] if b is not None], dtype=np.float64)
-        holding = int(np.sum(present >= q_true))
-        ci_lo, ci_hi = clopper_pearson(holding, present.size, 0.95)
-        ratio = float(np.nanmedian(present / q_true)) if np.any(np.isfinite(present)) else math.nan
-        out[rule] = RuleCoverage(
-            rule=rule,
-            holding=holding,
-            present=int(present.size),
-            absent=repetitions - int(present.size),
-            fraction=holding / present.size if present.size else math.nan,
-            ci_low=ci_lo,
-            ci_high=ci_hi,
-            median_ratio=ratio,
-        )
+    out = {rule: _rule_coverage(rule, bounds[rule], q_true) for rule in rules}
     return CoverageResult(
         parent=parent.name,
         block_size=block_size,
@@ -338,11 +341,12 @@ class BatteryCell:
 
 
 def _rule_coverage(rule: str, bounds: Sequence[float | None], truth: float) -> RuleCoverage:
+    """How often one rule's bounds (`None`: absent) held against the true quantile."""
     present = np.array([b for b in bounds if b is not None], dtype=np.float64)
     holding = int(np.sum(present >= truth))
     ci_lo, ci_hi = clopper_pearson(holding, present.size, 0.95)
     finite = present[np.isfinite(present)]
-    ratio = float(np.median(present / truth)) if finite.size and truth != 0 else math.nan
+    ratio = float(np.nanmedian(present / truth)) if finite.size and truth != 0 else math.nan
     return RuleCoverage(
         rule=rule,
         holding=holding,
@@ -400,24 +404,11 @@ def battery_cell(
     else:
         maxima = exact_maxima(law, key=key, repetitions=repetitions, blocks=blocks, n=block_size)
     truth = law.block_max_quantile(content, block_size)
-    constant = np.ptp(maxima, axis=1) == 0.0
-    stated: list[float | None] = [None] * repetitions
-    rows = np.flatnonzero(~constant)
-    results = guarded_bounds(maxima[rows], content, confidence) if rows.size else []
+    results = guarded_bounds(maxima, content, confidence)
     used = {"calibrated": 0, "order": 0, "none": 0}
-    calibrated: list[float | None] = [None] * repetitions
-    order: list[float | None] = [None] * repetitions
-    for row, result in zip(rows.tolist(), results, strict=True):
-        stated[row] = result.bound
-        calibrated[row] = result.calibrated
-        order[row] = result.order
+    for result in results:
         used[result.rule or "none"] += 1
     pot_bounds = [_pot_bound(top, block_size, content, confidence) for top in tops] if pot else []
-    for row in np.flatnonzero(constant).tolist():
-        # Every maximum at one value (an atom): no GEV; the order statistic is that value.
-        value = float(maxima[row, 0])
-        stated[row] = order[row] = value
-        used["order"] += 1
     return BatteryCell(
         parent=parent,
         xi=law.xi,
@@ -425,9 +416,9 @@ def battery_cell(
         blocks=blocks,
         repetitions=repetitions,
         true_quantile=truth,
-        stated=_rule_coverage("guarded", stated, truth),
-        calibrated=_rule_coverage("calibrated", calibrated, truth),
-        order=_rule_coverage("order", order, truth),
+        stated=_rule_coverage("guarded", [result.bound for result in results], truth),
+        calibrated=_rule_coverage("calibrated", [result.calibrated for result in results], truth),
+        order=_rule_coverage("order", [result.order for result in results], truth),
         rules_used=used,
         seconds=time.perf_counter() - began,
         pot=_rule_coverage("pot", pot_bounds, truth) if pot else None,

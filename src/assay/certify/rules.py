@@ -286,11 +286,14 @@ def guarded_bounds(
 ) -> list[StatedBound]:
     """The stated (`"guarded"`) bound of each row of `data` (rows: sets of block maxima).
 
+    A row whose maxima are all one value (an atom, as for a saturated metric) gets
+    `constant_bound`'s: no GEV can be fitted to it.
+
     Args:
         data: (B, n) block maxima, one certificate's maxima a row.
         content: the fraction of blocks the bound covers, in (0, 1).
         confidence: the confidence, in (0, 1).
-        fits: the rows' batched fits when already computed.
+        fits: the rows' batched fits when already computed (then no row may be constant).
         crit: the critical value function `crit(xi, xi_se, n, content, confidence)` (the
             calibration; a test may pass another).
 
@@ -303,6 +306,8 @@ def guarded_bounds(
         >>> stated = guarded_bounds(x, 0.97, 0.97)[0]
         >>> stated.rule in ("calibrated", "order"), stated.bound >= stated.order
         (True, True)
+        >>> guarded_bounds(np.full((1, 200), 0.5), 0.97, 0.97)[0].reason[:35]
+        'order statistic: all 200 block maxi'
     """
     data = np.asarray(data, dtype=np.float64)
     if data.ndim != 2:
@@ -311,6 +316,15 @@ def guarded_bounds(
         raise ValueError(f"content must be in (0, 1), got {content!r}")
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    constant = np.ptp(data, axis=1) == 0.0
+    if fits is None and constant.any():
+        varied = np.flatnonzero(~constant)
+        stated = guarded_bounds(data[varied], content, confidence, crit=crit) if varied.size else []
+        by_row = dict(zip(varied.tolist(), stated, strict=True))
+        return [
+            by_row[row] if row in by_row else constant_bound(data[row], content, confidence)
+            for row in range(data.shape[0])
+        ]
     n = data.shape[1]
     fits = fit_gev_batch(data) if fits is None else fits
     orders = order_bounds(data, content, confidence)

@@ -37,12 +37,15 @@ def coverage_studies(
 ) -> dict[str, dict[str, Any]]:
     """One `coverage_study` per parent, each saved to `store` as soon as it is done.
 
-    Parent `i` (in the order given) uses `assay._keys.coverage_key(seed, i)`. `store` is a JSON
+    A parent uses `assay._keys.coverage_key(seed, i)`, where `i` is its place in
+    `assay.certify.coverage.PARENTS`, so its numbers do not depend on which parents are given
+    with it. `store` is a JSON
     object, parent -> its `CoverageResult.to_dict()` with the `seed` and `key_index` it was
-    drawn with. A parent stored with every setting as here is taken from the store; one stored
-    with another setting (another seed, say) is studied again and replaced, and the store's
-    other parents are kept. Interrupted (`KeyboardInterrupt`), the store holds every parent
-    finished before.
+    drawn with. A parent stored with every setting as here is taken from the store; a parent
+    not in it is studied and added. A store that holds a parent studied with another setting
+    (another seed, say) is refused before any work, as every store of assay is: it says what
+    differs and to delete the file or choose another. Interrupted (`KeyboardInterrupt`), the
+    store holds every parent finished before.
 
     Args:
         parents: parent names (`assay.certify.coverage.PARENTS`).
@@ -55,15 +58,16 @@ def coverage_studies(
         Parent -> its record (as stored), for the parents given, in their order.
 
     Raises:
-        ValueError: `store` exists but is not a JSON object.
+        ValueError: `store` exists but is not a JSON object, or holds a parent studied with
+            other settings.
 
     Example:
         >>> import tempfile
         >>> store = Path(tempfile.mkdtemp()) / "coverage.json"
         >>> settings = dict(seed=0, block_size=20, blocks=20, repetitions=2, store=store)
         >>> studied = coverage_studies(["normal"], **settings)
-        >>> sorted(studied["normal"]["rules"]), studied["normal"]["key_index"]
-        (['coherent', 'order', 'paper'], 0)
+        >>> list(studied["normal"]["rules"]), studied["normal"]["key_index"]
+        (['guarded', 'calibrated', 'coherent', 'paper', 'order'], 5)
         >>> list(json.loads(store.read_text()))  # the same call again reads it back
         ['normal']
     """
@@ -78,11 +82,25 @@ def coverage_studies(
         "confidence": confidence,
         "method": method,
     }
-    for index, parent in enumerate(parents):
-        identity = {**settings, "seed": seed, "key_index": index}
+    known = list(coverage.PARENTS)
+    unknown = [parent for parent in parents if parent not in known]
+    if unknown:
+        raise ValueError(f"unknown parents {unknown}; the known parents are {sorted(known)}")
+    identities = {
+        parent: {**settings, "seed": seed, "key_index": known.index(parent)} for parent in parents
+    }
+    for parent, identity in identities.items():
         stored = results.get(parent)
-        if stored is not None and all(stored.get(k) == v for k, v in identity.items()):
+        differing = [] if stored is None else _differing(stored, identity)
+        if differing:
+            raise ValueError(
+                f"{path} holds parent {parent!r} studied with {', '.join(differing)}; delete "
+                "the file or choose another --out"
+            )
+    for parent, identity in identities.items():
+        if parent in results:
             continue
+        index = identity["key_index"]
         result = coverage.coverage_study(
             parent, key=_keys.coverage_key(seed, index), executor=executor, **settings
         )
@@ -90,6 +108,16 @@ def coverage_studies(
         if path is not None:
             atomic_write_json(path, results)
     return {parent: results[parent] for parent in parents}
+
+
+def _differing(stored: dict[str, Any], identity: dict[str, Any]) -> list[str]:
+    """What a stored study was run with that differs from `identity`, as "name X (not Y)"."""
+    expected = {**identity, "rules": list(coverage.STUDY_RULES)}
+    return [
+        f"{name} {stored.get(name)!r} (not {value!r})"
+        for name, value in expected.items()
+        if (list(stored.get("rules", {})) if name == "rules" else stored.get(name)) != value
+    ]
 
 
 def _stored_coverage(path: Path | None) -> dict[str, Any]:
