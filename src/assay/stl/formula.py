@@ -6,6 +6,10 @@ A formula is built from predicates on named signals (`Predicate`), the boolean o
 value, and printed (`str`) in the text syntax that `assay.stl.parse` reads back. The Python way
 to write predicates and temporal operators, `signal("clearance") > 0.2` and
 `always[0, 3](...)`, is in `assay.stl.builders`.
+
+Users import the formulas and `implies` from `assay.stl`, whose `__all__` lists them; the other
+module-level names here (`Temporal`, `UNBOUNDED`, `KEYWORDS`, `check_name`, ...) serve the
+package's other modules.
 """
 
 from __future__ import annotations
@@ -16,19 +20,6 @@ from dataclasses import dataclass, field
 from typing import ClassVar, NoReturn
 
 from assay._text import format_number, real
-
-__all__ = [
-    "Always",
-    "And",
-    "Eventually",
-    "Formula",
-    "Interval",
-    "Not",
-    "Or",
-    "Predicate",
-    "Until",
-    "implies",
-]
 
 NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 KEYWORDS = frozenset({"G", "F", "U"})

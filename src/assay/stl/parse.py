@@ -23,19 +23,7 @@ from collections.abc import Mapping
 from typing import ClassVar
 
 from assay._text import Parser, Token, format_number, parse_error, tokens
-from assay.stl.formula import (
-    KEYWORDS,
-    Always,
-    And,
-    Eventually,
-    Formula,
-    Interval,
-    Not,
-    Or,
-    Predicate,
-    Until,
-    implies,
-)
+from assay.stl import formula as stl
 
 __all__ = ["parse"]
 
@@ -62,7 +50,7 @@ def _tokens(text: str) -> list[Token]:
             )
     return [
         Token("keyword", token.text, token.offset)
-        if token.kind == "name" and token.text in KEYWORDS
+        if token.kind == "name" and token.text in stl.KEYWORDS
         else token
         for token in found
     ]
@@ -74,44 +62,46 @@ class _Parser(Parser):
     def __init__(self, text: str) -> None:
         super().__init__(text, _tokens(text))
 
-    def formula(self) -> Formula:
+    def formula(self) -> stl.Formula:
         left = self.disjunction()
         if self.accept("->"):
-            return implies(left, self.formula())
+            return stl.implies(left, self.formula())
         return left
 
-    def disjunction(self) -> Formula:
+    def disjunction(self) -> stl.Formula:
         children = [self.conjunction()]
         while self.accept("|"):
             children.append(self.conjunction())
-        return children[0] if len(children) == 1 else Or(tuple(children))
+        return children[0] if len(children) == 1 else stl.Or(tuple(children))
 
-    def conjunction(self) -> Formula:
+    def conjunction(self) -> stl.Formula:
         children = [self.until()]
         while self.accept("&"):
             children.append(self.until())
-        return children[0] if len(children) == 1 else And(tuple(children))
+        return children[0] if len(children) == 1 else stl.And(tuple(children))
 
-    def until(self) -> Formula:
+    def until(self) -> stl.Formula:
         left = self.unary()
         if self.accept("U"):
             interval = self.interval()
-            return Until(left, self.until(), interval)
+            return stl.Until(left, self.until(), interval)
         return left
 
-    def unary(self) -> Formula:
+    def unary(self) -> stl.Formula:
         if self.accept("!"):
-            return Not(self.unary())
+            return stl.Not(self.unary())
         operator = self.accept("G", "F")
         if operator is not None:
             interval = self.interval()
             child = self.unary()
-            return Always(child, interval) if operator.text == "G" else Eventually(child, interval)
+            if operator.text == "G":
+                return stl.Always(child, interval)
+            return stl.Eventually(child, interval)
         return self.atom()
 
-    def interval(self) -> Interval:
+    def interval(self) -> stl.Interval:
         if self.accept("[") is None:
-            return Interval(0.0, None)
+            return stl.Interval(0.0, None)
         start = self.bound("a non-negative number")
         self.expect(",")
         end_token = self.token
@@ -123,14 +113,14 @@ class _Parser(Parser):
             if end < start:
                 raise self.fail(f"an end >= the start {format_number(start)}", end_token)
         self.expect("]")
-        return Interval(start, end)
+        return stl.Interval(start, end)
 
     def bound(self, what: str) -> float:
         if self.token.kind != "number" or self.token.text.startswith("-"):
             raise self.fail(what)
         return self.number()
 
-    def atom(self) -> Formula:
+    def atom(self) -> stl.Formula:
         token = self.token
         if self.accept("("):
             inner = self.formula()
@@ -140,12 +130,12 @@ class _Parser(Parser):
             self.index += 1
             op = self.comparison()
             threshold = self.number()
-            return Predicate(token.text, op, threshold)
+            return stl.Predicate(token.text, op, threshold)
         if token.kind == "number":
             threshold = self.number()
             op = self.comparison()
             name = self.take("name", "a signal name")
-            return Predicate(name.text, _MIRROR[op], threshold)
+            return stl.Predicate(name.text, _MIRROR[op], threshold)
         raise self.fail("a formula (a predicate such as x > 0, '(', '!', 'G' or 'F')")
 
     def comparison(self) -> str:
@@ -162,7 +152,7 @@ class _Parser(Parser):
         return value
 
 
-def parse(text: str) -> Formula:
+def parse(text: str) -> stl.Formula:
     """Reads a formula written in the text syntax (the module's docstring has the grammar).
 
     `parse(str(formula)) == formula` for every formula.

@@ -1,76 +1,28 @@
-"""The AGV beacon-placement case (paper Sec. VI-A, appendix Table I).
+"""The AGV case's model: its constants, the `Variant` flags and the simulator.
 
-A unicycle robot drives from near (-2.2, 0.5) to the origin through a doorway in a wall of disc
-obstacles. It follows the gradient of a navigation function evaluated at its EKF estimate; the EKF
-fuses a compass and squared ranges to two beacons. The design θ is
-[k_p, v_scale, b1x, b1y, b2x, b2y]: the controller's turning and speed gains and the beacon
-positions. The exogenous parameters are the initial state and the actuation and measurement
-noise at each of the 60 steps.
+The simulator is `simulate`: `STEPS` steps (`step`) of a unicycle that follows the gradient of
+the navigation function at its EKF estimate, with the EKF's measurement model (`measurement`,
+`measurement_jacobian`) and its state before the first step (`initial_carry`). What a run is
+scored by is in `assay.cases.agv.metrics`; the package `assay.cases.agv` makes the problem.
 
-Two variants share one simulator and differ only in three flags (`Variant`):
-
-- ``"paper"`` keeps the three defects of the authors' original code: the squared-range Jacobian
-  rows are 2·ẑ_i·(p̂ - b_i), scaled by the predicted squared range ẑ_i = |p̂ - b_i|^2, instead of
-  2·(p̂ - b_i); the
-  measurement is taken at the state before the step but corrects the prediction after it; the
-  heading residual is not wrapped.
-- ``"corrected"`` (the default) uses the exact Jacobian, measures the post-step state and wraps
-  the heading residual to (-π, π].
+Users import these names from `assay.cases.agv`, whose `__all__` lists them; the private helpers
+here (`_variant`, `_navigation`) serve the package's other modules.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpyro.distributions as dist
 from jaxtyping import Array, Float
 
-from assay._types import Design, Exogenous
+from assay._types import Exogenous
 from assay.blocks import control, dynamics, ekf, entries, navigation, sensing
 from assay.blocks.entries import Matrix, Vector
-from assay.cases import Case
-from assay.distributions import SinglePrecisionNormal
-from assay.problem import DesignProblem
-from assay.stl import Requirement
-
-__all__ = [
-    "CASE",
-    "DESIGN_NAMES",
-    "DT",
-    "GOAL",
-    "INITIAL_COVARIANCE",
-    "INITIAL_DESIGN",
-    "INITIAL_MEAN",
-    "MEASUREMENT_COVARIANCE",
-    "OBSTACLES",
-    "OBSTACLE_RADIUS",
-    "PAPER_OPTIMUM",
-    "PROCESS_COVARIANCE",
-    "REQUIREMENT",
-    "STEPS",
-    "VARIANTS",
-    "AGVTrace",
-    "Variant",
-    "cost",
-    "figures",
-    "initial_carry",
-    "max_estimation_error",
-    "measurement",
-    "measurement_jacobian",
-    "plot_trajectories",
-    "problem",
-    "run_figure",
-    "signals",
-    "simulate",
-    "step",
-    "trajectories",
-]
 
 DT = 0.5
 """Time step (s)."""
@@ -107,7 +59,9 @@ DESIGN_NAMES = ("k_p", "v_scale", "b1x", "b1y", "b2x", "b2y")
 PAPER_OPTIMUM = np.array([2.535, 0.0931, -1.695, -1.0, 0.0, -0.828])
 """The optimized design logged by the authors' original run (mean cost 3.145 there)."""
 LOWER = np.array([-np.inf, -np.inf, -3.0, -1.0, -3.0, -1.0])
+"""The design's lower bounds: the gains are free, the beacons lie in [-3, 0] x [-1, 1]."""
 UPPER = np.array([np.inf, np.inf, 0.0, 1.0, 0.0, 1.0])
+"""The design's upper bounds (see `LOWER`)."""
 _ANGLE_MASK = np.array([True, False, False])
 _MEASUREMENT_VARIANCES = np.diag(MEASUREMENT_COVARIANCE)
 
@@ -203,12 +157,6 @@ def _navigation(position: Vector, smoothing: float) -> tuple[Array, Vector]:
         clearance_min=0.005,
         smoothing=smoothing,
     )
-
-
-@functools.partial(jax.jit, static_argnums=1)
-def _navigation_field(points: Float[Array, "n 2"], smoothing: float) -> Float[Array, " n"]:
-    """V at many points, compiled (op by op the figure's field is slow: docs/performance.md)."""
-    return jax.vmap(lambda p: _navigation(p, smoothing)[0])(points)
 
 
 def initial_carry(initial_state: Vector) -> _Carry:
@@ -343,7 +291,8 @@ def simulate(
         The trace after each step.
 
     Example:
-        >>> import jax, jax.numpy as jnp
+        >>> import jax
+        >>> from assay.cases.agv import problem
         >>> p = problem()
         >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
         >>> simulate(p.design, phi).states.shape
@@ -429,302 +378,3 @@ def _stacked(per_step: Any) -> Array:
     if not entries.is_entries(per_step):
         return per_step
     return jnp.stack([_stacked(entry) for entry in per_step], axis=1)
-
-
-def cost(trace: AGVTrace) -> Float[Array, ""]:
-    """The paper's cost: 100·mean(q - q̂)^2 + mean q^2 + 0.1·mean V + 0.1·max V.
-
-    As in the code that produced the paper's numbers, the means of the squared terms run over
-    time and over the components of q = [x, y, θ] (so they are the time means of |q - q̂|^2 / 3
-    and |q|^2 / 3), and every mean runs over all `STEPS + 1` trace entries, t = 0 included.
-    With these choices the "paper" variant reproduces the logged mean costs (3.94 initial,
-    3.145 optimized, variance 0.116) within sampling error; the paper's Table I writes the
-    squared norms and a sum from t = 1.
-
-    Example:
-        >>> import jax, jax.numpy as jnp
-        >>> p = problem()
-        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
-        >>> float(cost(simulate(p.design, phi))) > 0
-        True
-    """
-    error = trace.states - trace.estimates
-    estimation = jnp.mean(error * error)
-    goal = jnp.mean(trace.states * trace.states)
-    return 100.0 * estimation + goal + 0.1 * jnp.mean(trace.values) + 0.1 * jnp.max(trace.values)
-
-
-def max_estimation_error(trace: AGVTrace) -> Float[Array, ""]:
-    """The largest xy estimation error |p_t - p̂_t| over the run (metres).
-
-    Example:
-        >>> import jax, jax.numpy as jnp
-        >>> p = problem()
-        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
-        >>> float(max_estimation_error(simulate(p.design, phi))) >= 0
-        True
-    """
-    error = trace.states[:, :2] - trace.estimates[:, :2]
-    return jnp.sqrt(jnp.max(jnp.sum(error * error, axis=-1)))
-
-
-def signals(trace: AGVTrace) -> dict[str, Float[Array, " T+1"]]:
-    """The signals a requirement on an AGV run reads (`assay.stl`), one sample per time step DT.
-
-    - `goal_distance`: |p_t - goal| (m);
-    - `clearance`: the distance from p_t to the nearest obstacle disc's edge (m; < 0 inside one);
-    - `estimation_error`: |p_t - p̂_t|, the xy error of the EKF's estimate (m).
-
-    Example:
-        >>> import jax
-        >>> p = problem()
-        >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
-        >>> sorted(signals(simulate(p.design, phi)))
-        ['clearance', 'estimation_error', 'goal_distance']
-    """
-    position = trace.states[:, :2]
-    centres = jnp.asarray(OBSTACLES, position.dtype)
-    to_centres = jnp.linalg.norm(position[:, None, :] - centres[None], axis=-1)
-    return {
-        "goal_distance": jnp.linalg.norm(
-            position - jnp.asarray(GOAL, position.dtype)[None], axis=-1
-        ),
-        "clearance": jnp.min(to_centres, axis=-1) - OBSTACLE_RADIUS,
-        "estimation_error": jnp.linalg.norm(position - trace.estimates[:, :2], axis=-1),
-    }
-
-
-def _step_noise(covariance: np.ndarray, dtype: Any) -> dist.Distribution:
-    """Independent N(0, diag(covariance)) noise at each of the STEPS steps, as one event.
-
-    Drawn in float32 (`SinglePrecisionNormal`): the 360 noise values of a run dominated the
-    cost of drawing its exogenous parameters, and float32 draws are faster (docs/performance.md).
-    """
-    std = jnp.broadcast_to(jnp.asarray(np.sqrt(np.diag(covariance)), dtype), (STEPS, 3))
-    # Parameters of the full (STEPS, 3) shape rather than `.expand`: numpyro's expanded sample
-    # reshapes the draws, which made them slower to draw (docs/performance.md).
-    return SinglePrecisionNormal(jnp.zeros((STEPS, 3), dtype), std).to_event(2)
-
-
-def problem(variant: str = "corrected") -> DesignProblem:
-    """The AGV beacon-placement design problem.
-
-    Args:
-        variant: "corrected" (default) or "paper" (the original code's defects; see `Variant`).
-
-    Returns:
-        A `DesignProblem` with the paper's initial design, bounds, noise distributions, cost
-        and the metric "max_estimation_error".
-
-    Example:
-        >>> p = problem("paper")
-        >>> p.size, sorted(p.exogenous)
-        (6, ['actuation_noise', 'initial_state', 'measurement_noise'])
-    """
-    flags = _variant(variant)
-    float_dtype = jnp.result_type(float)
-    exogenous = {
-        "initial_state": dist.MultivariateNormal(
-            jnp.asarray(INITIAL_MEAN, float_dtype),
-            covariance_matrix=jnp.asarray(INITIAL_COVARIANCE, float_dtype),
-        ),
-        "actuation_noise": _step_noise(PROCESS_COVARIANCE, float_dtype),
-        "measurement_noise": _step_noise(MEASUREMENT_COVARIANCE, float_dtype),
-    }
-
-    def simulate_variant(theta: Design, phi: Exogenous) -> AGVTrace:
-        return simulate(theta, phi, flags)
-
-    return DesignProblem(
-        design=jnp.asarray(INITIAL_DESIGN, float_dtype),
-        exogenous=exogenous,
-        simulate=simulate_variant,
-        cost=cost,
-        lower=LOWER,
-        upper=UPPER,
-        metrics={
-            "max_estimation_error": max_estimation_error,
-            "requirement": Requirement(REQUIREMENT, signals, DT).violation,
-        },
-        name=f"agv-{variant}",
-        design_names=DESIGN_NAMES,
-    )
-
-
-def trajectories(
-    design: Float[Array, "6"], phis: Exogenous, variant: str | Variant = "corrected"
-) -> tuple[Float[Array, "N T 2"], Float[Array, "N T 2"]]:
-    """True and estimated xy paths for a batch of exogenous draws, t = 0 included.
-
-    Returns:
-        (true paths, estimated paths), each (N, STEPS + 1, 2).
-
-    Example:
-        >>> import jax
-        >>> p = problem()
-        >>> true, est = trajectories(p.design, p.sample_exogenous(jax.random.key(0), 3))
-        >>> true.shape
-        (3, 61, 2)
-    """
-    traces = _batched_simulation(jnp.asarray(design), phis, _variant(variant))
-    return traces.states[..., :2], traces.estimates[..., :2]
-
-
-@functools.partial(jax.jit, static_argnums=2)
-def _batched_simulation(design: Array, phis: Exogenous, flags: Variant) -> AGVTrace:
-    """`simulate` over a batch of draws, compiled once per variant and batch shape (figures of
-    the initial and the optimized design share it; docs/performance.md says what it saves)."""
-    return jax.vmap(lambda phi: simulate(design, phi, flags))(phis)
-
-
-def plot_trajectories(
-    ax: Any,
-    design: Float[Array, "6"],
-    true_paths: Float[Array, "N T 2"],
-    estimated_paths: Float[Array, "N T 2"] | None = None,
-    resolution: int = 200,
-    variant: str | Variant = "corrected",
-) -> Any:
-    """Draw the navigation function, obstacles, beacons and paths on a matplotlib Axes.
-
-    Args:
-        ax: a matplotlib Axes to draw on (nothing is shown or saved).
-        design: the design whose beacons are drawn.
-        true_paths: (N, T, 2) true xy paths, as from `trajectories`.
-        estimated_paths: optional (N, T, 2) estimated paths, drawn dashed.
-        resolution: grid points per axis for the navigation-function field.
-        variant: whose navigation function to draw (exact or smoothed).
-
-    Returns:
-        The Axes.
-
-    Example:
-        >>> import jax, matplotlib
-        >>> matplotlib.use("Agg")
-        >>> import matplotlib.pyplot as plt
-        >>> p = problem()
-        >>> true, est = trajectories(p.design, p.sample_exogenous(jax.random.key(0), 2))
-        >>> ax = plot_trajectories(plt.figure().gca(), p.design, true, est, resolution=20)
-    """
-    from matplotlib.patches import Circle
-
-    theta = np.asarray(design, dtype=np.float64)
-    if theta.shape != (6,):
-        raise ValueError(f"design must have shape (6,), got {theta.shape}")
-    paths = np.asarray(true_paths)
-    if paths.ndim != 3 or paths.shape[-1] != 2:
-        raise ValueError(f"true_paths must have shape (N, T, 2), got {paths.shape}")
-    xs = np.linspace(-3.0, 0.5, resolution)
-    ys = np.linspace(-1.25, 1.25, resolution)
-    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
-    smoothing = _variant(variant).navigation_smoothing
-    values = _navigation_field(jnp.asarray(grid), smoothing)
-    field = np.log10(np.asarray(values).reshape(resolution, resolution))
-    mesh = ax.contourf(xs, ys, field, levels=30, cmap="magma_r", alpha=0.8)
-    ax.figure.colorbar(mesh, ax=ax, label="log10 V")
-    for center in OBSTACLES:
-        ax.add_patch(Circle(tuple(center), OBSTACLE_RADIUS, color="0.3", zorder=2))
-    for path in paths:
-        ax.plot(path[:, 0], path[:, 1], color="tab:blue", lw=0.8, alpha=0.7, zorder=3)
-    if estimated_paths is not None:
-        for path in np.asarray(estimated_paths):
-            ax.plot(path[:, 0], path[:, 1], color="tab:cyan", lw=0.8, ls="--", alpha=0.7, zorder=3)
-    beacons = theta[2:].reshape(2, 2)
-    ax.scatter(
-        beacons[:, 0], beacons[:, 1], marker="^", s=80, color="tab:red", zorder=4, label="beacons"
-    )
-    ax.scatter([GOAL[0]], [GOAL[1]], marker="s", s=60, color="tab:green", zorder=4, label="goal")
-    ax.set_xlim(xs[0], xs[-1])
-    ax.set_ylim(ys[0], ys[-1])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    return ax
-
-
-def figures(
-    problem: DesignProblem,
-    designs: dict[str, Any],
-    key: Any,
-    variant: str = "corrected",
-    runs: int = 20,
-) -> dict[str, Any]:
-    """The run's case figure: simulated trajectories of each design (the paper's Figure 5).
-
-    Args:
-        problem: the AGV problem the designs belong to.
-        designs: label -> design, e.g. {"initial": ..., "optimized": ...}.
-        key: the key the shown runs are drawn from (the same runs for every design).
-        variant: the problem's variant.
-        runs: how many simulated runs to draw per design.
-
-    Returns:
-        {"trajectories.png": Figure}, one panel per design.
-
-    Example:
-        >>> p = problem()
-        >>> figs = figures(p, {"initial": p.design}, jax.random.key(0), runs=2)
-        >>> sorted(figs)
-        ['trajectories.png']
-    """
-    from matplotlib.figure import Figure
-
-    phis = problem.sample_exogenous(key, runs)
-    figure = Figure(figsize=(6.5, 3.2 * len(designs)), layout="constrained")
-    axes = figure.subplots(len(designs), 1, squeeze=False)[:, 0]
-    for ax, (label, design) in zip(axes, designs.items(), strict=True):
-        true_paths, estimated_paths = trajectories(design, phis, variant)
-        plot_trajectories(ax, design, true_paths, estimated_paths, variant=variant)
-        ax.set_title(f"{label} design: {runs} runs (solid: true, dashed: estimated)")
-    return {"trajectories.png": figure}
-
-
-def run_figure(
-    problem: DesignProblem,
-    design: Float[Array, "6"],
-    exogenous: Exogenous,
-    variant: str = "corrected",
-) -> Any:
-    """One run's true and estimated path for given draws (the run pipeline draws a certificate's
-    worst runs with it).
-
-    Args:
-        problem: the AGV problem the design belongs to.
-        design: the design simulated.
-        exogenous: one run's draws, each name without a batch axis (as `problem.simulate`
-            takes them, e.g. `WorstRuns.draws(i)`).
-        variant: the problem's variant.
-
-    Returns:
-        A matplotlib Figure with one panel.
-
-    Example:
-        >>> p = problem()
-        >>> phi = {k: v[0] for k, v in p.sample_exogenous(jax.random.key(0), 1).items()}
-        >>> len(run_figure(p, p.design, phi).axes)  # the panel and its colour bar
-        2
-    """
-    from matplotlib.figure import Figure
-
-    phis = {name: jnp.asarray(value)[None] for name, value in exogenous.items()}
-    true_paths, estimated_paths = trajectories(design, phis, variant)
-    figure = Figure(figsize=(6.5, 3.4), layout="constrained")
-    ax = plot_trajectories(
-        figure.add_subplot(), design, true_paths, estimated_paths, variant=variant
-    )
-    ax.set_title("one run (solid: true path, dashed: estimated)")
-    return figure
-
-
-CASE = Case(
-    problem,
-    description="beacon placement and gains for AGV navigation (paper case 1)",
-    # the paper certifies the worst estimation error, not the cost
-    certify_metric="max_estimation_error",
-    figures=figures,
-    run_figure=run_figure,
-    design_names=DESIGN_NAMES,
-    signals=signals,
-    dt=DT,
-)
-"""The AGV case, as `assay run agv` and the other commands find it (`assay.cases.load_case`)."""

@@ -1,78 +1,28 @@
-"""Two-robot collaborative box pushing with a learned planner (paper Sec. VI-B, Table II).
+"""The box-pushing case's model: its constants, the `Variant` flags, the state and the simulator.
 
-Two disc robots push a square box on the floor toward a desired pose. After 0.5 s of settling
-(the robots start next to the box, possibly overlapping it, and hold still), everything is
-re-expressed in the frame of the settled box. A planner network maps both robots' poses and the
-desired box pose (9 numbers) to one control-point offset (x, y) per robot; each robot then
-tracks a quadratic Bezier path from its position to its pushing position beside the box at the
-desired pose, for 4 s. The cost is the squared error of the final box pose [x, y, θ].
+The simulator is `simulate`: settle, re-reference to the settled box, plan with the network and
+push, by explicit Euler steps (`step`) of the box and both robots from `initial_state`. The
+design's initial value is `initial_design`. What a push is scored by is in
+`assay.cases.manipulation.metrics`; the package `assay.cases.manipulation` makes the problem.
 
-The design is ``{"gains": [k_v, k_w], "planner": {"layer0_weight", ...}}``: the two tracking
-gains (initial 10, bounded above by 10) and the 452 weights and biases of a 9-32-4 tanh MLP
-(initial 0.1·N(0, 1) from the seed `network_key`, `NETWORK_KEY` by default), 454 parameters in
-all.
-
-Modelling choices the paper leaves open (documented here, constants below): the box's corners
-are rounded with radius `BOX_ROUNDING`; each robot is driven by the ground's smoothed Coulomb
-friction on the slip between its body and its wheels (`paths.velocity_tracking`), which is the
-robot/ground friction and the friction-limited force tracking at once; the planned path is
-traversed at constant parameter rate over `PLAN_DURATION` and then held at its end; the robots do
-not collide with each other; the box's rotational ground friction is linear below
-`SLIP_SPEED` rad/s.
-
-Two variants share one simulator and differ only in three flags (`Variant`):
-
-- ``"paper"`` keeps the defects of the authors' code: all seven uniform draws share one random
-  variate (here: the problem's sampler gives every uniform name the quantile of its
-  "friction_robot_ground" draw; frozen names stay frozen), the hidden-layer bias is added after
-  the tanh, and the final push step is dropped.
-- ``"corrected"`` (the default) draws them independently, adds the bias before the tanh and
-  simulates every step.
+Users import these names from `assay.cases.manipulation`, whose `__all__` lists them (the
+physical constants `GRAVITY`, `ROBOT_MASS`, ... stay here); `_variant` serves the package's
+other modules.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import numpyro.distributions as dist
 from jaxtyping import Array, ArrayLike, Float
 
-from assay._types import Design, Exogenous, Key
+from assay._types import Design, Exogenous
 from assay.blocks import contact, networks, paths, rigid
-from assay.cases import Case, SensitivityStudy
-from assay.problem import DesignProblem, independent_draws
-
-__all__ = [
-    "BOX_SIDE",
-    "CASE",
-    "DT",
-    "NETWORK_SIZES",
-    "PUSH_STEPS",
-    "ROBOT_OFFSETS",
-    "SETTLE_STEPS",
-    "UNIFORM_RANGES",
-    "VARIANTS",
-    "Physics",
-    "PushTrace",
-    "State",
-    "Variant",
-    "cost",
-    "figures",
-    "heading_error",
-    "initial_design",
-    "initial_state",
-    "plot_push",
-    "position_error",
-    "problem",
-    "simulate",
-    "step",
-]
 
 DT = 0.01
 """Time step (s)."""
@@ -83,12 +33,15 @@ PUSH_STEPS = 400
 PLAN_DURATION = 3.5
 """Time (s) over which the reference point runs along the planned path; then it stays at the end."""
 GRAVITY = 9.81
+"""Gravitational acceleration (m/s^2)."""
 BOX_SIDE = 0.61
 """Side of the square box (m); its inertia is m s^2 / 6."""
 BOX_ROUNDING = 0.01
 """Corner radius of the box's signed distance (m)."""
 ROBOT_MASS = 2.7
+"""Mass of each robot (kg)."""
 ROBOT_RADIUS = 0.08
+"""Radius of each robot's disc (m)."""
 STIFFNESS = 300.0
 """Contact stiffness (N/m); the damping is critical for the box mass, 2 sqrt(m_box k)."""
 SLIP_SPEED = 0.3
@@ -98,6 +51,7 @@ ROTATIONAL_ARM = 0.1
 ROBOT_OFFSETS = np.array([[-0.385, 0.0, 0.0], [0.0, -0.385, np.pi / 2]])
 """Nominal robot poses in the box frame: beside the box's -x and -y faces, facing it."""
 NETWORK_SIZES = (9, 32, 4)
+"""Layer sizes of the planner network: 9 inputs, 32 tanh units, 4 outputs."""
 NETWORK_KEY = 0
 """Default seed of the planner's initial weights (`problem(network_key=...)` takes another).
 
@@ -105,6 +59,7 @@ The initial mean squared error depends on this draw: over keys 0-19 (N = 2048, s
 the paper variant's ranged from 0.065 to 0.223 (median 0.106), and key 18 gives 0.162, the
 paper's 0.1635 (the paper does not give its seed)."""
 GAIN_BOUND = 10.0
+"""The tracking gains' initial value and upper bound."""
 UNIFORM_RANGES: dict[str, tuple[Any, Any]] = {
     "friction_robot_ground": (0.6, 0.8),
     "friction_box_ground": (0.4, 0.6),
@@ -117,6 +72,7 @@ DISPLACEMENT_STD = 0.1
 """Standard deviation of each component of a robot's initial displacement."""
 
 FRICTION_NAMES = ["friction_robot_ground", "friction_box_ground", "friction_box_robot"]
+"""The three friction coefficients among the exogenous names (the sensitivity study varies them)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -339,6 +295,7 @@ def simulate(theta: Design, phi: Exogenous, variant: str | Variant = "corrected"
         The push in the settled box's frame.
 
     Example:
+        >>> from assay.cases.manipulation import problem
         >>> p = problem()
         >>> phi = jax.tree.map(lambda x: x[0], p.sample_exogenous(jax.random.key(0), 1))
         >>> jax.jit(simulate)(p.design, phi).robots.shape
@@ -399,213 +356,3 @@ def simulate(theta: Design, phi: Exogenous, variant: str | Variant = "corrected"
         paths=planned,
         settled=settled,
     )
-
-
-def cost(trace: PushTrace) -> Float[Array, ""]:
-    """(x - x_d)^2 + (y - y_d)^2 + (θ - θ_d)^2 at the final box pose.
-
-    Example:
-        >>> trace = PushTrace.at_rest([0.3, 0.4, 0.1])
-        >>> round(float(cost(trace)), 6)
-        0.26
-    """
-    error = trace.box[-1] - trace.target
-    return jnp.sum(error * error)
-
-
-def position_error(trace: PushTrace) -> Float[Array, ""]:
-    """Distance (m) between the final and desired box positions.
-
-    Example:
-        >>> trace = PushTrace.at_rest([0.3, 0.4, 0.1])
-        >>> round(float(position_error(trace)), 6)
-        0.5
-    """
-    error = trace.box[-1, :2] - trace.target[:2]
-    squared = jnp.sum(error * error)
-    return jnp.where(squared > 0, jnp.sqrt(jnp.where(squared > 0, squared, 1.0)), 0.0)
-
-
-def heading_error(trace: PushTrace) -> Float[Array, ""]:
-    """|θ - θ_d| (rad) at the final box pose.
-
-    Example:
-        >>> trace = PushTrace.at_rest([0.3, 0.4, -0.1])
-        >>> round(float(heading_error(trace)), 6)
-        0.1
-    """
-    return jnp.abs(trace.box[-1, 2] - trace.target[2])
-
-
-def problem(variant: str = "corrected", network_key: int = NETWORK_KEY) -> DesignProblem:
-    """The two-robot box-pushing design problem.
-
-    Args:
-        variant: "corrected" (default) or "paper" (the original code's defects; see `Variant`).
-        network_key: the seed of the initial planner's weights (see `NETWORK_KEY`).
-
-    Returns:
-        A `DesignProblem` with the 454-parameter initial design, gains bounded above by 10,
-        the exogenous distributions of the paper's Table II and the metrics "position_error"
-        and "heading_error".
-
-    Example:
-        >>> p = problem("paper")
-        >>> p.size, len(p.exogenous)
-        (454, 7)
-    """
-    flags = _variant(variant)
-    dtype = jnp.result_type(float)
-    exogenous: dict[str, dist.Distribution] = {}
-    for name, (low, high) in UNIFORM_RANGES.items():
-        low_, high_ = jnp.asarray(low, dtype), jnp.asarray(high, dtype)
-        uniform = dist.Uniform(low_, high_)
-        exogenous[name] = uniform.to_event(1) if low_.ndim else uniform
-    for index in (1, 2):
-        exogenous[f"robot{index}_displacement"] = dist.Normal(
-            jnp.zeros(3, dtype), jnp.full(3, DISPLACEMENT_STD, dtype)
-        ).to_event(1)
-    design = initial_design(network_key)
-    upper = {
-        "gains": np.full(2, GAIN_BOUND),
-        "planner": {name: None for name in design["planner"]},
-    }
-
-    def simulate_variant(theta: Design, phi: Exogenous) -> PushTrace:
-        return simulate(theta, phi, flags)
-
-    return DesignProblem(
-        design=design,
-        exogenous=exogenous,
-        simulate=simulate_variant,
-        cost=cost,
-        upper=upper,
-        metrics={"position_error": position_error, "heading_error": heading_error},
-        name=f"manipulation-{variant}"
-        + ("" if network_key == NETWORK_KEY else f"-network{network_key}"),
-        sampler=_shared_quantile_sampler(exogenous) if flags.correlated_uniforms else None,
-    )
-
-
-def _shared_quantile_sampler(
-    exogenous: dict[str, dist.Distribution],
-) -> Callable[[Key, int], Exogenous]:
-    """The paper variant's draws: independent, then every uniform name moved to the quantile of
-    "friction_robot_ground" (the original drew all seven uniform scalars from one key)."""
-    low, high = UNIFORM_RANGES["friction_robot_ground"]
-
-    def draw(key: Key, n: int) -> Exogenous:
-        phis = independent_draws(exogenous, key, n)
-        quantile = (phis["friction_robot_ground"] - low) / (high - low)
-        for name, (low_, high_) in UNIFORM_RANGES.items():
-            lower, upper = np.asarray(low_), np.asarray(high_)
-            shared = quantile.reshape((n,) + (1,) * lower.ndim)
-            phis[name] = jnp.asarray(lower, shared.dtype) + (upper - lower) * shared
-        return phis
-
-    return draw
-
-
-# --- figures ------------------------------------------------------------------------------------
-
-
-def _box_corners(pose: np.ndarray) -> np.ndarray:
-    half = BOX_SIDE / 2
-    local = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return local @ np.array([[c, s], [-s, c]]) + pose[:2]
-
-
-def plot_push(ax: Any, trace: PushTrace, title: str | None = None) -> Any:
-    """Draw one push on a matplotlib Axes: box start (light), end (dark), striped target, paths.
-
-    Example:
-        >>> import matplotlib.figure
-        >>> trace = PushTrace.at_rest([0.3, 0.4, 0.1])
-        >>> ax = plot_push(matplotlib.figure.Figure().gca(), trace, "a push")
-    """
-    from matplotlib.patches import Circle, Polygon
-
-    box = np.asarray(trace.box)
-    robots = np.asarray(trace.robots)
-    target = np.asarray(trace.target)
-    ax.add_patch(Polygon(_box_corners(target), fill=False, hatch="//", ec="tab:green", lw=1.0))
-    ax.add_patch(Polygon(_box_corners(box[0]), color="tab:orange", alpha=0.3))
-    ax.add_patch(Polygon(_box_corners(box[-1]), color="tab:orange", alpha=0.8))
-    colours = ["tab:blue", "tab:purple"]
-    for i, colour in enumerate(colours):
-        ax.plot(robots[:, i, 0], robots[:, i, 1], color=colour, lw=1.0)
-        points = np.asarray(trace.paths[i])
-        ax.plot(points[:, 0], points[:, 1], color=colour, lw=0.5, ls=":", marker=".")
-        for pose, alpha in [(robots[0, i], 0.3), (robots[-1, i], 0.9)]:
-            ax.add_patch(Circle(tuple(pose[:2]), ROBOT_RADIUS, color=colour, alpha=alpha))
-    ax.set_xlim(-0.8, 1.2)
-    ax.set_ylim(-0.8, 1.2)
-    ax.set_aspect("equal")
-    if title is not None:
-        ax.set_title(title)
-    return ax
-
-
-def figures(problem: DesignProblem, designs: dict[str, Design], key: Key) -> dict[str, Any]:
-    """The case's figures: "pushes.png" (one push per design, side by side, paper Fig. 10) and
-    "pushes-grid.png" (a 3x3 grid of random pushes of the optimized design, Fig. 13).
-
-    Args:
-        problem: the problem (its simulator and exogenous distributions are used).
-        designs: designs by label, e.g. {"initial": ..., "optimized": ...}.
-        key: the key the pushes' exogenous draws come from.
-
-    Returns:
-        Figures by file name (`matplotlib.figure.Figure`s; nothing is shown).
-
-    Example:
-        >>> p = problem()
-        >>> sorted(figures(p, {"initial": p.design}, jax.random.key(0)))
-        ['pushes-grid.png', 'pushes.png']
-    """
-    from matplotlib.figure import Figure
-
-    if not designs:
-        raise ValueError("designs must name at least one design, got an empty dict")
-    with jax.numpy_rank_promotion("allow"):
-        phis = problem.sample_exogenous(key, 9)
-    batch = jax.jit(jax.vmap(problem.simulate, in_axes=(None, 0)))
-
-    side = Figure(figsize=(4.5 * len(designs), 4.5))
-    axes = side.subplots(1, len(designs), squeeze=False)[0]
-    first = jax.tree.map(lambda x: x[:1], phis)
-    for ax, (label, design) in zip(axes, designs.items(), strict=True):
-        trace = jax.tree.map(lambda x: x[0], batch(design, first))
-        plot_push(ax, trace, f"{label}: cost {float(cost(trace)):.3g}")
-    side.tight_layout()
-
-    label = "optimized" if "optimized" in designs else list(designs)[-1]
-    traces = batch(designs[label], phis)
-    grid = Figure(figsize=(10, 10))
-    for i, ax in enumerate(grid.subplots(3, 3).ravel()):
-        trace = jax.tree.map(lambda x, i=i: x[i], traces)
-        plot_push(ax, trace, f"cost {float(cost(trace)):.3g}")
-    grid.suptitle(f"{label} design, random pushes")
-    grid.tight_layout()
-    return {"pushes.png": side, "pushes-grid.png": grid}
-
-
-CASE = Case(
-    problem,
-    description="two-robot box pushing with a learned planner (paper case 2)",
-    certify_metric="cost",
-    # the paper's study: vary the three friction coefficients, hold the rest
-    sensitivity=SensitivityStudy(
-        vary=FRICTION_NAMES,
-        nominal={
-            "box_mass": 1.0,
-            "desired_pose": [0.3, 0.3, 0.3],
-            "robot1_displacement": [0.0, 0.0, 0.0],
-            "robot2_displacement": [0.0, 0.0, 0.0],
-        },
-    ),
-    figures=figures,
-)
-"""The box-pushing case, as `assay run manipulation` and the other commands find it
-(`assay.cases.load_case`)."""
