@@ -371,7 +371,7 @@ def test_a_code_change_is_refused_unless_allowed(saved, caplog):
         load_design(saved, changed)
     assert "allow_code_change=True" in str(error.value)
     assert "the cost: the file has test_fingerprint.cost" in str(error.value)
-    with caplog.at_level(logging.WARNING, logger="assay.runs"):
+    with caplog.at_level(logging.WARNING, logger="assay.design_file"):
         found = read_design(saved, changed, allow_code_change=True)
     assert found.code_changes and "the cost" in found.code_changes[0]
     assert "read although the code of its problem differs" in caplog.text
@@ -389,7 +389,7 @@ def test_entries_that_do_not_name_the_design_are_refused(saved):
 
 def test_a_file_without_its_fingerprint_is_read_by_name_with_a_warning(saved, caplog):
     edit(saved, lambda r: r.pop("problem_fingerprint"))
-    with caplog.at_level(logging.WARNING, logger="assay.runs"):
+    with caplog.at_level(logging.WARNING, logger="assay.design_file"):
         found = read_design(saved, make())
     assert not found.checked
     assert "has no problem fingerprint" in caplog.text
@@ -410,7 +410,7 @@ def old_record(problem, design):
 def test_an_old_design_file_is_read_with_a_warning_when_consistent(tmp_path, caplog):
     path = tmp_path / "design.json"
     path.write_text(json.dumps(old_record(make(), DESIGN)))
-    with caplog.at_level(logging.WARNING, logger="assay.runs"):
+    with caplog.at_level(logging.WARNING, logger="assay.design_file"):
         found = read_design(path, make())
     assert not found.checked and found.design["gains"].tolist() == [1.0, 2.0]
     assert "written by an older assay" in caplog.text

@@ -26,6 +26,7 @@ import numpy as np
 
 from assay import _keys
 from assay._io import atomic_write_bytes, atomic_write_json
+from assay._provenance import now, versions
 from assay.ablation import ablate
 from assay.candidates import (
     SCREEN_BLOCKS,
@@ -41,7 +42,7 @@ from assay.report.html import write_report
 from assay.run_config import RunConfig, certificate_options
 from assay.run_figures import ROBUSTNESS_RUNS, WORST_RUNS, write_figures, write_worst_runs
 from assay.run_settings import SettingError, check_output, check_settings
-from assay.runs import now, versions, write_optimization
+from assay.runs import write_optimization
 
 __all__ = [
     "ROBUSTNESS_RUNS",

@@ -1,9 +1,14 @@
-"""The design problem: design, exogenous parameters, simulator and cost (paper Sec. III)."""
+"""The design problem: design, exogenous parameters, simulator and cost (paper Sec. III).
+
+`DesignProblem` and the checks it makes when it is built live here. The helpers it uses are
+re-exported from their modules: `check_key`, `independent_draws` and `variance_regularized`
+(`assay._batch`), `format_entries`, `format_draw` and `path_name` (`assay._design_text`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -12,6 +17,9 @@ import numpy as np
 import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
 
+from assay._batch import check_key, independent_draws, variance_regularized
+from assay._design_text import bound_rows, format_draw, format_entries, path_name
+from assay._design_tree import check_design, leaf_bounds
 from assay._types import Constraints, Cost, Design, Exogenous, Key, Metrics, Simulator, Trace
 
 __all__ = [
@@ -23,259 +31,6 @@ __all__ = [
     "path_name",
     "variance_regularized",
 ]
-
-
-def _is_scalar(value: Any) -> bool:
-    """Whether a bound is one number (a Python or NumPy scalar, or a 0-d array)."""
-    if isinstance(value, bool):
-        return False
-    if isinstance(value, int | float | np.generic):
-        return True
-    return isinstance(value, np.ndarray | jax.Array) and value.ndim == 0
-
-
-def _leaf_bounds(bound: Any, design: Design, fill: float, name: str) -> list[np.ndarray]:
-    """One float64 array per design leaf, `fill` where the user gave no bound.
-
-    `bound` is `None` (no bound), one number (the bound of every entry), or a pytree with the
-    design's structure holding, per leaf, `None` or anything that broadcasts to the leaf.
-    """
-    paths_and_leaves = jax.tree_util.tree_flatten_with_path(design)[0]
-    design_def = jax.tree_util.tree_structure(design)
-    if bound is None:
-        values: list[Any] = [None] * len(paths_and_leaves)
-    elif _is_scalar(bound):
-        values = [bound] * len(paths_and_leaves)
-    else:
-        try:
-            # The bound's subtrees at the design's leaves (what tree_map hands its function);
-            # PyTreeDef's stubs do not declare the method.
-            values = design_def.flatten_up_to(bound)  # type: ignore[attr-defined]
-        except (ValueError, TypeError) as error:
-            raise ValueError(
-                f"{name} must be one number (the bound of every entry) or have the same "
-                f"structure as the design, {design_def}, with a bound or None per leaf: "
-                f"{error}"
-            ) from None
-    result = []
-    for (path, leaf), value in zip(paths_and_leaves, values, strict=True):
-        if value is None:
-            result.append(np.full(np.shape(leaf), fill))
-            continue
-        value = np.asarray(value, dtype=np.float64)
-        leaf_name = path_name(path) or "the design"
-        try:
-            result.append(np.broadcast_to(value, np.shape(leaf)).copy())
-        except ValueError:
-            raise ValueError(
-                f"the {name} bound of {leaf_name} has shape {value.shape}, which does not "
-                f"broadcast to the leaf's shape {np.shape(leaf)}"
-            ) from None
-        if np.isnan(result[-1]).any():
-            raise ValueError(
-                f"the {name} bound of {leaf_name} contains NaN; use -inf/inf or None for no bound"
-            )
-    return result
-
-
-def independent_draws(
-    exogenous: Mapping[str, dist.Distribution], key: Key, n: int, skip: Collection[str] = ()
-) -> Exogenous:
-    """`n` independent draws of every name, the i-th name in sorted order from `fold_in(key, i)`.
-
-    This is how `DesignProblem.sample_exogenous` draws without a `sampler` (skipping the frozen
-    names, which keeps the others' draws as they were); a sampler that makes some names
-    dependent can start from it, so that the other names keep their draws.
-
-    Example:
-        >>> import numpyro.distributions as dist
-        >>> independent_draws({"a": dist.Normal(0.0, 1.0)}, jax.random.key(0), 3)["a"].shape
-        (3,)
-    """
-    draws = {}
-    for index, name in enumerate(sorted(exogenous)):
-        if name in skip:
-            continue
-        # numpyro broadcasts parameters against the sample shape by rank promotion; allow it
-        # here so that strict user settings do not reject ordinary draws.
-        with jax.numpy_rank_promotion("allow"):
-            draws[name] = exogenous[name].sample(jax.random.fold_in(key, index), (n,))
-    return draws
-
-
-def variance_regularized(
-    costs: jax.Array, variance_weight: float
-) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
-    """The objective of a batch of costs, the paper's eq. 2: `(objective, (mean, variance))`.
-
-    objective = mean_i J_i + variance_weight * sum_i (J_i - mean)^2 / (N - 1); the variance of a
-    single cost is 0. `DesignProblem.objective` and the optimizer's gradients
-    (`assay.objective`) both take it from here.
-
-    Example:
-        >>> value, (mean, variance) = variance_regularized(jnp.array([1.0, 3.0]), 0.5)
-        >>> float(mean), float(variance), float(value)
-        (2.0, 2.0, 3.0)
-    """
-    mean = jnp.mean(costs)
-    if costs.shape[0] > 1:
-        variance = jnp.sum((costs - mean) ** 2) / (costs.shape[0] - 1)
-    else:
-        variance = jnp.zeros_like(mean)
-    return mean + variance_weight * variance, (mean, variance)
-
-
-def check_key(key: Any) -> jax.Array:
-    """`key` as one typed JAX random key, or a `ValueError` that says how to make one.
-
-    A raw `uint32[2]` key (`jax.random.PRNGKey(seed)`) is wrapped into a typed key with the same
-    random stream. An integer seed is refused with the call that makes a key of it: assay takes
-    keys, never seeds, so that every random stream is visible in the code that starts it.
-
-    Example:
-        >>> check_key(jax.random.key(0)).shape
-        ()
-        >>> check_key(0)
-        Traceback (most recent call last):
-            ...
-        ValueError: key must be a JAX random key, got the integer 0: pass jax.random.key(0)
-    """
-    if key is None:
-        raise ValueError("key is required: pass jax.random.key(seed); assay never defaults a key")
-    if isinstance(key, int | np.integer) and not isinstance(key, bool):
-        raise ValueError(
-            f"key must be a JAX random key, got the integer {int(key)}: pass "
-            f"jax.random.key({int(key)})"
-        )
-    array = key if isinstance(key, jax.Array) else jnp.asarray(key)
-    if not jnp.issubdtype(array.dtype, jax.dtypes.prng_key):
-        if array.dtype != jnp.uint32 or array.shape != (2,):
-            hint = "jax.random.key(seed)"
-            if jnp.issubdtype(array.dtype, jnp.integer) and array.shape == ():
-                hint = f"jax.random.key({int(array)})"
-            raise ValueError(
-                f"key must be a single JAX random key ({hint}), got an array of dtype "
-                f"{array.dtype} and shape {array.shape}"
-            )
-        array = jax.random.wrap_key_data(array)
-    if array.shape != ():
-        raise ValueError(
-            f"key must be a single key, got a key array of shape {array.shape}; "
-            "pick one (keys[0]) or fold an index in (jax.random.fold_in(key, i))"
-        )
-    return array
-
-
-def _format_number(value: Any) -> str:
-    return f"{float(value):.6g}"
-
-
-def _format_array(value: Any) -> str:
-    """A number to 6 significant digits, a small array in full (4 digits), a large one by range."""
-    array = np.asarray(value, dtype=np.float64)
-    if array.ndim == 0:
-        return _format_number(array)
-    if array.size <= 6:
-        return np.array2string(array, separator=", ", formatter={"float_kind": "{:.4g}".format})
-    finite = array[np.isfinite(array)]
-    text = f"array of shape {array.shape}"
-    if finite.size:
-        text += f" in [{finite.min():.4g}, {finite.max():.4g}]"
-    if finite.size < array.size:
-        text += f" with {array.size - finite.size} non-finite entries"
-    return text
-
-
-def format_entries(names: Sequence[str], values: Any, limit: int = 12) -> str:
-    """`name=value` for each entry (6 significant digits), the first `limit` of them.
-
-    This is how errors and reports quote a flat design: by each entry's name
-    (`DesignProblem.entry_names`), never by its flat position.
-
-    Example:
-        >>> format_entries(["kp", "kd"], [10.0, 0.123456789])
-        'kp=10, kd=0.123457'
-        >>> format_entries(["a", "b", "c"], [1.0, 2.0, 3.0], limit=2)
-        'a=1, b=2, ... (3 entries in all)'
-    """
-    values = np.ravel(np.asarray(values, dtype=np.float64))
-    pairs = [f"{name}={_format_number(v)}" for name, v in zip(names, values[:limit], strict=False)]
-    if len(values) > limit:
-        pairs.append(f"... ({len(values)} entries in all)")
-    return ", ".join(pairs)
-
-
-def format_draw(phis: Mapping[str, Any], index: int, names: Collection[str] | None = None) -> str:
-    """The exogenous values of draw `index` of a batch, `name=value` in sorted name order.
-
-    A scalar shows 6 significant digits, an array of up to 6 entries its entries, a larger one
-    its shape and range. `names` restricts the names shown (say, to the varying ones).
-
-    Example:
-        >>> phis = {"mass": jnp.array([1.0, 2.5]), "offset": jnp.array([[0.0, 1.0], [2.0, 3.0]])}
-        >>> format_draw(phis, 1)
-        'mass=2.5, offset=[2, 3]'
-    """
-    shown = sorted(phis if names is None else (n for n in phis if n in names))
-    return ", ".join(f"{name}={_format_array(np.asarray(phis[name][index]))}" for name in shown)
-
-
-def _bound_rows(names: Sequence[str], where: np.ndarray, columns: Mapping[str, np.ndarray]) -> str:
-    """`name (lower 1, upper 0)` for the first 12 entries `where`, for the bounds' errors."""
-    rows = []
-    for i in where[:12]:
-        values = ", ".join(f"{label} {_format_number(c[i])}" for label, c in columns.items())
-        rows.append(f"{names[i]} ({values})")
-    if where.size > 12:
-        rows.append(f"... ({where.size} entries in all)")
-    return ", ".join(rows)
-
-
-def path_name(path: tuple[Any, ...]) -> str:
-    """A pytree path as `a.b[1]` (dict keys and attributes joined by dots, indices in brackets).
-
-    Example:
-        >>> path, _ = jax.tree_util.tree_flatten_with_path({"planner": {"w": [0.0, 1.0]}})[0][1]
-        >>> path_name(path)
-        'planner.w[1]'
-    """
-    text = ""
-    for part in path:
-        if isinstance(part, jax.tree_util.SequenceKey):
-            text += f"[{part.idx}]"
-        elif isinstance(part, jax.tree_util.DictKey):
-            text += f".{part.key}" if text else str(part.key)
-        elif isinstance(part, jax.tree_util.GetAttrKey):
-            text += f".{part.name}" if text else part.name
-        else:
-            text += str(part)
-    return text
-
-
-def _check_design(design: Design) -> None:
-    paths_and_leaves = jax.tree_util.tree_flatten_with_path(design)[0]
-    if not paths_and_leaves:
-        raise ValueError("the design is empty: give a pytree with at least one float array")
-    for path, leaf in paths_and_leaves:
-        if (
-            isinstance(leaf, int | float)
-            and path
-            and isinstance(path[-1], jax.tree_util.SequenceKey)
-        ):
-            # A list of numbers is a pytree of Python scalars, one leaf each, and the simulator
-            # would get a list where it surely meant a vector.
-            container = path_name(path[:-1]) or "the design"
-            raise ValueError(
-                f"{container} is a Python list (or tuple) of numbers, not an array: write it as "
-                "jnp.array([...]) (jnp.array([1.0, 2.0]), not [1.0, 2.0]); a list of arrays "
-                "is a valid design pytree"
-            )
-        array = np.asarray(leaf)
-        if not np.issubdtype(array.dtype, np.floating):
-            raise ValueError(
-                f"every design leaf must be a float array, got dtype {array.dtype} for "
-                f"{path_name(path) or 'the design'}; write integers as floats (1.0, not 1)"
-            )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -338,7 +93,7 @@ class DesignProblem:
         # Called outside a trace, drawing op by op compiled every operation of every
         # distribution: 1.4 s for 20 AGV draws, against one compilation of the whole draw.
         object.__setattr__(self, "_compiled_draws", jax.jit(self._draws, static_argnums=1))
-        _check_design(self.design)
+        check_design(self.design)
         if not isinstance(self.exogenous, Mapping) or not self.exogenous:
             raise ValueError(
                 "exogenous must be a non-empty mapping from names to numpyro distributions, "
@@ -391,13 +146,13 @@ class DesignProblem:
         if crossed.size:
             raise ValueError(
                 "lower bound above upper bound for "
-                + _bound_rows(names, crossed, {"lower": lower, "upper": upper})
+                + bound_rows(names, crossed, {"lower": lower, "upper": upper})
             )
         outside = np.flatnonzero((flat < lower) | (flat > upper))
         if outside.size:
             raise ValueError(
                 "the initial design is outside its bounds at "
-                + _bound_rows(names, outside, {"value": flat, "lower": lower, "upper": upper})
+                + bound_rows(names, outside, {"value": flat, "lower": lower, "upper": upper})
             )
 
     # --- the design as a flat vector -----------------------------------------------------------
@@ -460,8 +215,8 @@ class DesignProblem:
 
     def flat_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bounds as flat float64 vectors (`-inf`/`inf` where unbounded)."""
-        lower = _leaf_bounds(self.lower, self.design, -np.inf, "lower")
-        upper = _leaf_bounds(self.upper, self.design, np.inf, "upper")
+        lower = leaf_bounds(self.lower, self.design, -np.inf, "lower")
+        upper = leaf_bounds(self.upper, self.design, np.inf, "upper")
         return (
             np.concatenate([x.ravel() for x in lower]),
             np.concatenate([x.ravel() for x in upper]),

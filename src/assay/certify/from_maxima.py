@@ -8,16 +8,14 @@ what follows is the same for both algorithms.
 from __future__ import annotations
 
 import dataclasses
-import datetime
-import importlib.metadata
 import math
-import platform
 import time
 from typing import Any
 
 import jax
 import numpy as np
 
+from assay._provenance import now, versions
 from assay._types import Key
 from assay.certify.fit_methods import MLE, FitMethod
 from assay.certify.gev import GEVFit, fit_gev
@@ -36,16 +34,6 @@ indices stay below 2**31, so it never equals a block's key."""
 _KS_ALPHA = 0.05
 _DIAGNOSTICS_STREAM = 2**32 - 2
 """`fold_in(key, _DIAGNOSTICS_STREAM)` draws the diagnostics' simulations (no block's key)."""
-
-
-def _versions() -> dict[str, str]:
-    versions = {"python": platform.python_version()}
-    for package in ("assay", "jax", "jaxlib", "numpyro", "scipy", "numpy"):
-        try:
-            versions[package] = importlib.metadata.version(package)
-        except importlib.metadata.PackageNotFoundError:
-            versions[package] = "unknown"
-    return versions
 
 
 def _fit_checks(
@@ -237,8 +225,8 @@ def certificate_from_maxima(
         "resumed_blocks": sample.resumed_blocks,
         "executor": sample.executor,
         "precision": sample.precision,
-        "versions": _versions(),
-        "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "versions": versions(),
+        "utc": now(),
         "timings": timings,
     }
     if sample.vary is not None:
