@@ -47,8 +47,15 @@ _IRREGULAR_WARN = 0.1
 # --------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
 class _Enveloped(Record, abc.ABC):
-    """A plot of points with a pointwise envelope; its JSON adds how many points leave it."""
+    """A plot of empirical against model values with a pointwise envelope; its JSON adds how
+    many points leave it. What each field holds is the subclass's."""
+
+    empirical: Float[np.ndarray, " n"]
+    model: Float[np.ndarray, " n"]
+    lower: Float[np.ndarray, " n"]
+    upper: Float[np.ndarray, " n"]
 
     @abc.abstractmethod
     def _plotted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -78,11 +85,6 @@ class ProbabilityPlot(_Enveloped):
         upper: upper edge of the envelope.
     """
 
-    empirical: Float[np.ndarray, " n"]
-    model: Float[np.ndarray, " n"]
-    lower: Float[np.ndarray, " n"]
-    upper: Float[np.ndarray, " n"]
-
     def _plotted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.model, self.lower, self.upper
 
@@ -92,18 +94,13 @@ class QuantilePlot(_Enveloped):
     """Quantile plot: sorted maxima against the model quantiles at their plotting positions.
 
     Attributes:
-        model: fitted quantiles at ``i / (n + 1)``.
         empirical: the sorted maxima.
+        model: fitted quantiles at ``i / (n + 1)``.
         lower: lower edge of the pointwise envelope of the i-th smallest maximum: the fitted
             quantile function at the probability plot's envelope, so that a point leaves one
             plot's envelope exactly when it leaves the other's.
         upper: upper edge of the envelope.
     """
-
-    model: Float[np.ndarray, " n"]
-    empirical: Float[np.ndarray, " n"]
-    lower: Float[np.ndarray, " n"]
-    upper: Float[np.ndarray, " n"]
 
     def _plotted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.empirical, self.lower, self.upper
@@ -401,7 +398,7 @@ def gev_diagnostics(
         band=float(band),
         simulations=simulations,
         probability=ProbabilityPlot(positions, fit.cdf(x), p_band[0], p_band[1]),
-        quantile=QuantilePlot(fit.quantile(positions), x, q_band[0], q_band[1]),
+        quantile=QuantilePlot(x, fit.quantile(positions), q_band[0], q_band[1]),
         return_level=ReturnLevelPlot(
             periods=periods,
             level=fit.quantile(1.0 - 1.0 / periods),
