@@ -22,6 +22,7 @@ from assay.certify import (
     sensitivity,
     slope_maxima,
 )
+from assay.failure import FailureProbability, failure_probability
 from assay.optimize import (
     CMAES,
     LBFGSB,
@@ -49,6 +50,7 @@ __all__ = [
     "Case",
     "Certificate",
     "DesignProblem",
+    "FailureProbability",
     "GEVFit",
     "IterationRecord",
     "NonFiniteObjectiveError",
@@ -62,6 +64,7 @@ __all__ = [
     "coverage_study",
     "enable_double_precision",
     "executors",
+    "failure_probability",
     "fit_gev",
     "ks_soundness",
     "optimize",

@@ -1,0 +1,257 @@
+"""Subset simulation (Au and Beck 2001): a small probability as a product of larger ones.
+
+P(metric > t) = P(metric > b_1) P(metric > b_2 | metric > b_1) ... P(metric > t | metric > b_m),
+with each intermediate level b_i the `p0`-quantile from the top of the metric over `N` samples
+of the prior conditioned on exceeding the level before. The first level's samples are plain
+draws; each later level's come from Markov chains started at the samples above the new level
+(`p0 N` seeds, `1 / p0` states each, the seed first), run by BlackJAX's random-walk Metropolis
+(`blackjax.rmh`) on the prior restricted to {metric > b_i} in unconstrained coordinates
+(`assay.failure.unconstrained`). A chain's state carries its metric value, so each proposal
+costs one simulation and no state is simulated twice.
+
+The interval is approximate, a log-normal interval from a coefficient of variation δ. Each
+level's δ_i is Au and Beck's: its binomial variance, inflated by the correlation of the
+indicators along the chains (`squared_variation`). The levels are not independent (a level's
+chains start from the last level's samples), and Au and Beck bound the total between
+sqrt(Σ δ_i²) (uncorrelated levels) and Σ δ_i (fully correlated ones). The lower end, which
+most implementations state, held the truth in 70% of 95% intervals on a two-normal problem at
+p = 1e-5; the interval here takes the upper end, δ = Σ δ_i, which held it in 97%
+(docs/failure.md has the measurements, `python -m benchmarks.subset_coverage` makes them).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import blackjax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.stats
+
+from assay._types import Design, Key
+from assay.failure.result import FailureProbability
+from assay.failure.unconstrained import unconstrained_space
+from assay.problem import DesignProblem
+
+__all__ = ["squared_variation", "subset_simulation"]
+
+
+def subset_simulation(
+    problem: DesignProblem,
+    design: Design,
+    *,
+    key: Key,
+    metric: str,
+    threshold: float,
+    level_size: int,
+    p0: float,
+    max_levels: int,
+    proposal_scale: float | None,
+    confidence: float,
+) -> FailureProbability:
+    """The probability that `metric` exceeds `threshold`, by subset simulation.
+
+    Arguments are checked by `assay.failure_probability`, which calls this for
+    `method="subset"`: `level_size * p0` is a whole number of seeds that divides `level_size`.
+    The first level draws from `jax.random.fold_in(key, 0)`, level `i`'s chains from
+    `fold_in(key, i)`. A proposal whose metric is not finite is rejected.
+
+    Args:
+        problem: the design problem; every varying exogenous name needs a continuous support.
+        design: the design to simulate.
+        key: the random key.
+        metric: the metric's name.
+        threshold: a failure is a run whose metric is above this.
+        level_size: samples per level (Au and Beck's N).
+        p0: the conditional probability of each intermediate level.
+        max_levels: the most intermediate levels.
+        proposal_scale: the random walk's step in each unconstrained coordinate, in units of
+            that coordinate's standard deviation over the seeds; `None` takes 2.38 / sqrt(d)
+            (d the number of coordinates), the optimal scale of a random walk on a Gaussian.
+        confidence: the two-sided confidence of the approximate interval.
+
+    Example:
+        >>> result = subset_simulation(toy_problem, jnp.array([1.0]), key=jax.random.key(0),
+        ...                            metric="cost", threshold=3.0, level_size=100, p0=0.1,
+        ...                            max_levels=5, proposal_scale=None, confidence=0.95)
+        >>> len(result.levels) >= 1, result.simulations == 100 + 90 * len(result.levels)
+        (True, True)
+    """
+    space = unconstrained_space(problem, "subset")
+    seeds = round(level_size * p0)
+    steps = level_size // seeds
+    scale = 2.38 / math.sqrt(space.size) if proposal_scale is None else proposal_scale
+    first_level, next_level = _compiled_levels(problem, metric, seeds, steps)
+
+    z, values = (np.asarray(x) for x in first_level(design, jax.random.fold_in(key, 0)))
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raise ValueError(
+            f"metric {metric!r} is not finite at draw {bad[0]} of the first level (drawn "
+            "from jax.random.fold_in(key, 0)); a failure must be decidable: make the metric "
+            "finite on every draw"
+        )
+    values = values[:, None]  # (chains, states): the first level's N independent draws
+    levels: list[float] = []
+    conditional: list[float] = []
+    acceptance: list[float] = []
+    variations: list[float] = []
+    while len(levels) < max_levels and np.mean(values > threshold) < p0:
+        flat = values.reshape(-1)
+        ordered = np.sort(flat)[::-1]
+        level = float(0.5 * (ordered[seeds - 1] + ordered[seeds]))
+        above = np.flatnonzero(flat > level)
+        if not above.size:
+            break  # every sample has the same metric value: the levels cannot rise
+        conditional.append(above.size / flat.size)
+        variations.append(squared_variation(values > level))
+        points = z.reshape(flat.size, space.size)
+        spread = np.std(points[above], axis=0)
+        spread = np.where(spread > 0, spread, np.std(points, axis=0))
+        sigma = scale * np.where(spread > 0, spread, 1.0)
+        chosen = above[np.arange(seeds) % above.size]
+        levels.append(level)
+        outcome = next_level(
+            design,
+            jax.random.fold_in(key, len(levels)),
+            jnp.asarray(points[chosen]),
+            jnp.asarray(flat[chosen]),
+            jnp.asarray(level),
+            jnp.asarray(sigma),
+        )
+        z, values, accepted = (np.asarray(x) for x in outcome)
+        acceptance.append(float(np.mean(accepted)))
+    last = float(np.mean(values > threshold))
+    conditional.append(last)
+    variations.append(squared_variation(values > threshold))
+    estimate = math.prod(conditional)
+    simulations = level_size + len(levels) * (level_size - seeds)
+    quantile = float(scipy.stats.norm.ppf(0.5 + confidence / 2.0))
+    if estimate > 0:
+        variation = _correlated(variations)
+        width = quantile * math.sqrt(math.log1p(variation))
+        lower, upper = estimate * math.exp(-width), min(1.0, estimate * math.exp(width))
+        size = (1.0 - estimate) / (estimate * variation) if variation > 0 else float(simulations)
+    else:
+        # No failure at the last level: P(failure) <= P(metric > the last level), bounded above
+        # by that product's own approximate interval.
+        variation = math.inf
+        reach = math.prod(conditional[:-1])
+        width = quantile * math.sqrt(math.log1p(_correlated(variations[:-1])))
+        lower, upper, size = 0.0, min(1.0, reach * math.exp(width)), math.nan
+    return FailureProbability(
+        estimate=estimate,
+        lower=lower,
+        upper=upper,
+        confidence=confidence,
+        exact=False,
+        simulations=simulations,
+        method="subset",
+        metric=metric,
+        threshold=threshold,
+        failures=None,
+        effective_sample_size=size,
+        coefficient_of_variation=math.sqrt(variation),
+        levels=tuple(levels),
+        conditional=tuple(conditional),
+        acceptance=tuple(acceptance),
+        reached=last > 0,
+    )
+
+
+def _correlated(variations: list[float]) -> float:
+    """The squared coefficient of variation of a product of levels' fractions whose squared
+    coefficients are `variations`, taken fully correlated: (Σ δ_i)², Au and Beck's upper end."""
+    return sum(math.sqrt(v) for v in variations) ** 2
+
+
+def squared_variation(indicator: np.ndarray) -> float:
+    """Au and Beck's squared coefficient of variation of one level's fraction of indicators.
+
+    `indicator` holds, for `chains` Markov chains of `states` states each, whether each state
+    is above the next level. With P the fraction and N the number of states,
+    δ² = (1 - P) / (N P) (1 + γ), where γ = 2 Σ_k (1 - k / states) ρ(k) sums the indicators'
+    correlation at lag k along the chains (Au and Beck 2001, eqs. 19-27). γ is taken at least 0
+    (a negative estimate would claim chains better than independent draws). Independent draws
+    are one state per chain (γ = 0, the binomial variance).
+
+    Example:
+        >>> round(squared_variation(np.array([[True], [False], [False], [False]])), 4)
+        0.75
+        >>> chains = np.array([[True, True], [False, False]])  # each chain agrees with itself
+        >>> float(squared_variation(chains))
+        0.5
+    """
+    chains, states = indicator.shape
+    count = chains * states
+    fraction = float(np.mean(indicator))
+    if fraction == 0.0:
+        return math.inf
+    spread = fraction * (1.0 - fraction)
+    gamma = 0.0
+    if spread > 0:
+        x = indicator.astype(np.float64)
+        for lag in range(1, states):
+            joint = np.sum(x[:, :-lag] * x[:, lag:]) / (count - lag * chains)
+            gamma += 2.0 * (1.0 - lag / states) * (joint - fraction**2) / spread
+    return float((1.0 - fraction) / (count * fraction) * (1.0 + max(gamma, 0.0)))
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_levels(problem: DesignProblem, metric: str, seeds: int, steps: int) -> tuple:
+    """The first level's draws and a later level's chains, each compiled once for a problem,
+    a metric and a level's shape (kept for the last few, so a second threshold or key does not
+    compile again)."""
+    space = unconstrained_space(problem, "subset")
+    function = problem.metric(metric)
+    size = seeds * steps
+
+    def value(design: Design, z: jax.Array) -> jax.Array:
+        return jnp.asarray(function(problem.simulate(design, space.exogenous(z))))
+
+    @jax.jit
+    def first_level(design: Design, level_key: Key) -> tuple[jax.Array, jax.Array]:
+        z = jax.vmap(space.vector)(problem.sample_exogenous(level_key, size))
+        return z, jax.vmap(value, in_axes=(None, 0))(design, z)
+
+    @jax.jit
+    def next_level(
+        design: Design,
+        level_key: Key,
+        starts: jax.Array,
+        start_values: jax.Array,
+        level: jax.Array,
+        sigma: jax.Array,
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        def log_density(position: tuple[jax.Array, jax.Array]) -> jax.Array:
+            z, metric_value = position
+            return jnp.where(metric_value > level, space.log_density(z), -jnp.inf)
+
+        def propose(step_key: Key, position: tuple[jax.Array, jax.Array]) -> tuple:
+            moved = position[0] + sigma * jax.random.normal(step_key, position[0].shape)
+            return moved, value(design, moved)
+
+        sampler = blackjax.rmh(log_density, propose)
+
+        def chain(
+            chain_key: Key, z: jax.Array, z_value: jax.Array
+        ) -> tuple[jax.Array, jax.Array, jax.Array]:
+            def step(state: Any, step_key: Key) -> tuple[Any, Any]:
+                state, info = sampler.step(step_key, state)
+                return state, (state.position, info.is_accepted)
+
+            keys = jax.random.split(chain_key, steps - 1)
+            visited: Any = jax.lax.scan(step, sampler.init((z, z_value)), keys)[1]
+            (zs, values), accepted = visited
+            return (
+                jnp.concatenate([z[None], zs]),
+                jnp.concatenate([z_value[None], values]),
+                jnp.mean(accepted.astype(jnp.result_type(float))),
+            )
+
+        return jax.vmap(chain)(jax.random.split(level_key, seeds), starts, start_values)
+
+    return first_level, next_level

@@ -1,0 +1,240 @@
+"""`assay.failure_probability` against probabilities known in closed form.
+
+Two standard normals a, b and the metric a + b + offset (the design's one entry): P(metric > t)
+= 1 - Φ((t - offset) / sqrt(2)). With a uniform u in place of b (a bounded name, which subset
+simulation moves through a logit), P(a + u > t) = G(t) - G(t - 1), where G(s) = s Φ̄(s) - φ(s)
+is an antiderivative of Φ̄ = 1 - Φ.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+import scipy.stats
+
+import assay
+from assay.cases import toy
+from assay.certify.rules import clopper_pearson
+from assay.failure.monte_carlo import BLOCK
+
+OFFSET = 0.5
+
+
+def _sum_problem(second: dist.Distribution) -> assay.DesignProblem:
+    return assay.DesignProblem(
+        jnp.array([OFFSET]),
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": second},
+        simulate=lambda theta, phi: phi["a"] + phi["b"] + theta[0],
+        cost=lambda trace: trace,
+        upper=jnp.array([1.0]),
+    )
+
+
+@pytest.fixture(scope="module")
+def normals():
+    return _sum_problem(dist.Normal(0.0, 1.0))
+
+
+def _threshold(probability: float) -> float:
+    """The threshold that a + b + OFFSET exceeds with `probability`."""
+    return OFFSET + math.sqrt(2.0) * float(scipy.stats.norm.isf(probability))
+
+
+def _bounded_exact(excess: float) -> float:
+    """P(a + u > excess) for a standard normal a and u uniform on (0, 1)."""
+
+    def antiderivative(s: float) -> float:
+        return s * scipy.stats.norm.sf(s) - scipy.stats.norm.pdf(s)
+
+    return float(antiderivative(excess) - antiderivative(excess - 1.0))
+
+
+def test_mc_interval_contains_the_exact_probability(normals):
+    result = assay.failure_probability(
+        normals,
+        normals.design,
+        key=jax.random.key(0),
+        metric="cost",
+        threshold=_threshold(0.01),
+        simulations=20_000,
+        confidence=0.999,
+    )
+    # The interval is exact: at 99.9% it misses the truth for one key in a thousand, so the
+    # test does not depend on having picked a lucky key.
+    assert result.lower < 0.01 < result.upper
+    assert result.exact and result.method == "mc" and result.simulations == 20_000
+    assert result.estimate == result.failures / 20_000
+    assert result.effective_sample_size == 20_000
+
+
+def test_mc_counts_the_failures_of_its_documented_draws(normals):
+    # 2,500 runs: two whole blocks and half of a third, drawn from fold_in(key, block).
+    key, threshold = jax.random.key(3), _threshold(0.02)
+    result = assay.failure_probability(
+        normals, normals.design, key=key, metric="cost", threshold=threshold, simulations=2_500
+    )
+    blocks = [normals.sample_exogenous(jax.random.fold_in(key, b), BLOCK) for b in range(3)]
+    draws = jax.tree_util.tree_map(lambda *parts: jnp.concatenate(parts)[:2_500], *blocks)
+    values = np.asarray(normals.evaluate(normals.design, draws))
+    assert result.failures == int(np.sum(values > threshold))
+    low, high = clopper_pearson(result.failures, 2_500, 0.95)
+    assert (result.lower, result.upper) == (low, high)
+
+
+def test_mc_does_not_depend_on_the_chunk_size(normals):
+    results = [
+        assay.failure_probability(
+            normals,
+            normals.design,
+            key=jax.random.key(1),
+            metric="cost",
+            threshold=_threshold(0.05),
+            simulations=3_500,
+            chunk_size=chunk,
+        )
+        for chunk in (1_000, 2_000, 10_000)
+    ]
+    assert results[0] == results[1] == results[2]
+
+
+def test_subset_simulation_finds_a_rare_probability_with_few_simulations(normals):
+    truth = 1e-5
+    result = assay.failure_probability(
+        normals,
+        normals.design,
+        key=jax.random.key(0),
+        metric="cost",
+        threshold=_threshold(truth),
+        method="subset",
+        simulations=4_000,
+    )
+    # Over 30 keys, log(estimate) had a standard deviation of 0.37 at 4,000 samples per level;
+    # three of them are a factor exp(1.1) = 3.0.
+    assert truth / 3.0 < result.estimate < 3.0 * truth
+    assert not result.exact and result.reached and result.failures is None
+    assert result.lower < result.estimate < result.upper
+    # Four or five levels of 4,000 samples, each after the first from 400 chains of 10 states
+    # (3,600 new runs): at most 22,000 runs, where crude Monte Carlo would need
+    # (1 - p) / (p 0.37^2) = 730,000 for the same spread.
+    assert len(result.levels) in (4, 5)
+    assert result.simulations == 4_000 + 3_600 * len(result.levels) <= 22_000
+    assert math.isclose(math.prod(result.conditional), result.estimate)
+    assert list(result.levels) == sorted(result.levels)
+    assert all(0.05 < rate < 0.6 for rate in result.acceptance)
+
+
+def test_subset_intervals_hold_at_their_confidence(normals):
+    # 200 keys at p = 1e-5, 1,000 samples per level. Over keys 0-399 the 95% interval held in
+    # 97.8% (benchmarks/subset_coverage.py); if it holds in at least 95%, 180 or fewer of 200
+    # has probability below 0.002. Au and Beck's uncorrelated-levels interval held in 70%
+    # (28 of 40), which this fails.
+    truth = 1e-5
+    held = sum(
+        result.lower <= truth <= result.upper
+        for result in (
+            assay.failure_probability(
+                normals,
+                normals.design,
+                key=jax.random.key(seed),
+                metric="cost",
+                threshold=_threshold(truth),
+                method="subset",
+                simulations=1_000,
+            )
+            for seed in range(200)
+        )
+    )
+    assert held > 180
+
+
+def test_subset_simulation_moves_a_bounded_name_through_its_bijection():
+    problem = _sum_problem(dist.Uniform(0.0, 1.0))
+    truth = _bounded_exact(4.0)  # 3.8e-4
+    result = assay.failure_probability(
+        problem,
+        problem.design,
+        key=jax.random.key(0),
+        metric="cost",
+        threshold=4.0 + OFFSET,
+        method="subset",
+        simulations=2_000,
+    )
+    # Over 30 keys, log(estimate / truth) had mean 0.0 and standard deviation 0.35 at 2,000
+    # samples per level; three of them are a factor exp(1.05) = 2.9.
+    assert truth / 2.9 < result.estimate < 2.9 * truth
+    assert len(result.levels) == 3 and result.reached
+
+
+def test_subset_simulation_refuses_what_it_cannot_move(normals):
+    counted = _sum_problem(dist.Poisson(2.0))
+    with pytest.raises(ValueError, match=r"'b' has a discrete support.*freeze it.*method='mc'"):
+        assay.failure_probability(
+            counted,
+            counted.design,
+            key=jax.random.key(0),
+            metric="cost",
+            threshold=9.0,
+            method="subset",
+        )
+    joint = assay.DesignProblem(
+        normals.design,
+        exogenous=normals.exogenous,
+        simulate=normals.simulate,
+        cost=normals.cost,
+        sampler=lambda key, n: normals.sample_exogenous(key, n),
+    )
+    with pytest.raises(ValueError, match="draws its names jointly with a sampler"):
+        assay.failure_probability(
+            joint,
+            joint.design,
+            key=jax.random.key(0),
+            metric="cost",
+            threshold=9.0,
+            method="subset",
+        )
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"threshold": math.inf}, r"threshold must be a finite number .* got inf"),
+        ({"threshold": math.nan}, r"threshold must be a finite number .* got nan"),
+        ({"metric": "peak"}, r"unknown metric 'peak'; this problem has \['cost'\]"),
+        ({"simulations": 0}, "simulations must be a positive integer, got 0"),
+        ({"confidence": 1.0}, r"confidence must be in \(0, 1\), e.g. 0.95; got 1.0"),
+        ({"method": "is"}, r"unknown method 'is'; choose one of \['mc', 'subset'\]"),
+        ({"key": None}, "key is required"),
+        ({"p0": 0.2}, r"p0 is an option of method='subset', not of method='mc'"),
+        (
+            {"chunk_size": 1_500},
+            r"chunk_size must be a multiple of 1000 \(.*\), got 1500; pass 1000",
+        ),
+        ({"design": jnp.array([2.0])}, r"outside its bounds at theta\[0\] \(value 2, .*upper 1"),
+        ({"method": "subset", "simulations": 1_005}, r"pass simulations=1000"),
+        ({"method": "subset", "p0": 0.7}, r"p0 must be in \(0, 0.5\]"),
+        ({"method": "subset", "chunk_size": 1_000}, "chunk_size is an option of method='mc'"),
+    ],
+)
+def test_bad_input_is_refused_before_any_simulation(normals, options, message):
+    options = dict(options)
+    design = options.pop("design", normals.design)
+    arguments = {"key": jax.random.key(0), "metric": "cost", "threshold": 1.0, **options}
+    with pytest.raises(ValueError, match=message):
+        assay.failure_probability(normals, design, **arguments)
+
+
+def test_mc_on_the_toy_case_agrees_with_its_metric():
+    problem = toy.problem()
+    key = jax.random.key(0)
+    result = assay.failure_probability(
+        problem, problem.design, key=key, metric="peak", threshold=1.4, simulations=BLOCK
+    )
+    # One block, drawn from fold_in(key, 0); about 1% of the toy's peaks are above 1.4.
+    draws = problem.sample_exogenous(jax.random.fold_in(key, 0), BLOCK)
+    expected = np.sum(np.asarray(problem.evaluate(problem.design, draws, "peak")) > 1.4)
+    assert result.failures == int(expected) > 0
