@@ -1,5 +1,6 @@
 import json
 import logging
+import re
 
 import jax
 import numpy as np
@@ -231,12 +232,28 @@ def test_an_interrupted_ablation_keeps_its_finished_runs_and_resumes(tmp_path, m
     assert not (tmp_path / "stopped" / "checkpoints").exists()
 
 
-def test_an_ablation_of_another_configuration_starts_afresh(tmp_path):
+def test_an_ablation_of_another_configuration_is_refused(tmp_path):
     from assay.pipeline import ablate
 
     first = ablate(RunConfig(case="toy", samples=64), tmp_path)
-    second = ablate(RunConfig(case="toy", samples=32), tmp_path)
-    assert first[0]["mean"] != second[0]["mean"]
+    saved = (tmp_path / "ablation.json").read_text()
+    with pytest.raises(ValueError, match=r"samples 64, not 32\); delete it or choose another"):
+        ablate(RunConfig(case="toy", samples=32), tmp_path)
+    assert (tmp_path / "ablation.json").read_text() == saved
+    assert ablate(RunConfig(case="toy", samples=64), tmp_path) == first
+
+
+def test_a_directory_of_another_run_is_refused_before_any_work(tmp_path, no_optimization):
+    from assay.pipeline import run
+
+    stored = RunConfig(case="toy", seed=0, options={"gain": 2.0}).to_toml()
+    (tmp_path / "config.toml").write_text(stored)
+    with pytest.raises(
+        ValueError, match=re.escape("seed 0, not 1; options {'gain': 2.0}, not {})")
+    ):
+        run(RunConfig(case="toy", seed=1), tmp_path)
+    assert (tmp_path / "config.toml").read_text() == stored
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["config.toml"]
 
 
 # --- streams: the command line certifies on the streams of a run --------------------------------

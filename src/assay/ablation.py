@@ -32,7 +32,8 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
     Each finished run is added to `ablation.json` in `out` at once, and, in this process, each
     run saves its evaluations after every iteration in `out/checkpoints/`: calling `ablate`
     again with the same configuration (after Ctrl-C, say) keeps the finished runs and resumes
-    the unfinished one where it stopped. The checkpoints are removed once all three are done.
+    the unfinished one where it stopped; an `ablation.json` of another configuration is
+    refused with what differs. The checkpoints are removed once all three are done.
 
     Returns:
         One row per run (label, gradient, variance weight, risk, mean, variance, wall time,
@@ -54,7 +55,7 @@ def ablate(config: RunConfig, out: str | Path, executor: Any = None) -> list[dic
     ]
     identity = config.to_toml()
     path = out / "ablation.json"
-    finished = _finished_ablation_rows(path, identity)
+    finished = _finished_ablation_rows(path, config)
     if finished:
         logger.info("ablation: %d of %d runs resumed from %s", len(finished), len(variants), path)
     local = executor is None or isinstance(executor, LocalExecutor)
@@ -109,18 +110,21 @@ def _checkpoint_name(identity: str, label: str) -> str:
     return f"ablation-{digest}.npz"
 
 
-def _finished_ablation_rows(path: Path, identity: str) -> dict[str, dict[str, Any]]:
-    """The rows of an earlier ablation with this configuration, by run label (none if the file
-    is absent or belongs to another configuration)."""
+def _finished_ablation_rows(path: Path, config: RunConfig) -> dict[str, dict[str, Any]]:
+    """The rows of an earlier ablation of `config`, by run label (none without the file).
+
+    Raises:
+        ValueError: the file is unreadable or holds an ablation of another configuration.
+    """
     if not path.exists():
         return {}
     try:
         saved = json.loads(path.read_text())
         rows = saved["rows"]
-        same = saved["config"] == identity
+        stored = saved["config"]
+        if not isinstance(stored, str):
+            raise TypeError
     except (OSError, ValueError, KeyError, TypeError):
         raise ValueError(f"cannot read {path}; delete it to start the ablation afresh") from None
-    if not same:
-        logger.info("ablation: %s belongs to another configuration; starting afresh", path)
-        return {}
+    config.check_matches(stored, path, "an ablation")
     return {row["run"]: row for row in rows}

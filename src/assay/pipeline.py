@@ -85,8 +85,9 @@ def run(
     `executor` (an `assay.executors` executor, None: this process) is where the
     certification's blocks are simulated; the numbers do not depend on it.
 
-    Everything is checked first (`RunConfig.validate`): a refused run writes nothing. Each
-    stage draws from its own key of the seed (`assay._keys`).
+    Everything is checked first (`RunConfig.validate`): a refused run writes nothing. A
+    directory that holds a run of another configuration is refused with what differs
+    (`RunConfig.check_matches`). Each stage draws from its own key of the seed (`assay._keys`).
 
     Returns:
         The summary: `initial` and `optimized` (mean, variance, bound), `improvement` (initial
@@ -96,6 +97,9 @@ def run(
     out = Path(out)
     problem = config.validate(out)
     text = config.to_toml()
+    stored = out / "config.toml"
+    if stored.is_file():
+        config.check_matches(stored.read_text(), stored, "a run")
     metric = config.certified_metric()
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "config.toml", text.encode())

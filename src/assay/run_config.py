@@ -134,6 +134,51 @@ class RunConfig:
             check_output(out)
         return problem
 
+    def check_matches(self, stored: str, path: Path, what: str) -> None:
+        """Refuse a file written for another configuration, before any work.
+
+        A run directory's `config.toml` and an ablation's `ablation.json` hold the TOML of the
+        configuration that made them. Running another configuration into the same directory
+        would mix the two runs' files, so it is an error that says what differs and what to
+        do, as every store and checkpoint of assay does.
+
+        Args:
+            stored: the TOML text the file was written with.
+            path: the file, for the message.
+            what: what the file holds, e.g. "a run".
+
+        Raises:
+            ValueError: `stored` is not this configuration.
+
+        Example:
+            >>> stored, path = RunConfig(case="toy", seed=0).to_toml(), Path("run/config.toml")
+            >>> RunConfig(case="toy", seed=0).check_matches(stored, path, "a run")
+            >>> try:
+            ...     RunConfig(case="toy", seed=1).check_matches(stored, path, "a run")
+            ... except ValueError as error:
+            ...     print(str(error).replace("; delete", ";\\ndelete"))
+            run/config.toml holds a run of another configuration (seed 0, not 1);
+            delete it or choose another --out
+        """
+        current = self.to_toml()
+        if stored == current:
+            return
+        try:
+            before, after = tomllib.loads(stored), tomllib.loads(current)
+        except tomllib.TOMLDecodeError:
+            raise ValueError(
+                f"{path} is not a configuration assay wrote; delete it or choose another --out"
+            ) from None
+        differing = [
+            f"{name} {_described(before.get(name))}, not {_described(after.get(name))}"
+            for name in dict.fromkeys([*before, *after])
+            if before.get(name) != after.get(name)
+        ]
+        raise ValueError(
+            f"{path} holds {what} of another configuration ({'; '.join(differing)}); delete it "
+            "or choose another --out"
+        )
+
     def to_toml(self) -> str:
         """The configuration as TOML text that `RunConfig.from_toml` reads back."""
         lines = []
@@ -259,6 +304,11 @@ CERTIFICATE_SETTINGS = {
 }
 """The settings that every certificate of a run takes, by `RunConfig` field, each with its
 keyword of `assay.certify` and `assay.sensitivity` (the fit, `fit`, is their `method`)."""
+
+
+def _described(value: Any) -> str:
+    """A configuration value as a difference names it (`none` where a file leaves it out)."""
+    return "none" if value is None else repr(value)
 
 
 def certificate_options(settings: Mapping[str, Any]) -> dict[str, Any]:
