@@ -2,8 +2,9 @@
 
 Each row runs `assay.failure_probability(..., method="subset")` with keys 0..R-1 on a problem
 whose failure probability has a closed form, and prints the fraction of intervals that hold the
-truth, the mean estimate over the truth, and the estimates' spread (standard deviation over
-mean) beside the mean stated coefficient of variation. docs/failure.md quotes the table.
+truth, the mean estimate over the truth, the estimates' spread (standard deviation over mean)
+beside the mean stated coefficient of variation, and the chains' mean acceptance rate.
+docs/failure.md quotes the table.
 
 Run: `python -m benchmarks.subset_coverage` (about a minute on 2 cores).
 """
@@ -57,9 +58,9 @@ def main() -> None:
     assay.enable_double_precision()
     print(
         "| problem | p | samples per level | keys | 95% intervals holding the truth "
-        "| mean estimate / p | spread of the estimates | mean stated CoV |"
+        "| mean estimate / p | spread of the estimates | mean stated CoV | mean acceptance |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for label, problem, threshold, truth, size, keys in _rows():
         results = [
             assay.failure_probability(
@@ -77,9 +78,10 @@ def main() -> None:
         held = np.mean([r.lower <= truth <= r.upper for r in results])
         stated = np.mean([r.coefficient_of_variation for r in results])
         spread = estimates.std() / estimates.mean()
+        acceptance = np.mean([rate for r in results for rate in r.acceptance])
         print(
             f"| {label} | {truth:.2g} | {size:,} | {keys} | {held:.3f} | "
-            f"{estimates.mean() / truth:.2f} | {spread:.2f} | {stated:.2f} |",
+            f"{estimates.mean() / truth:.2f} | {spread:.2f} | {stated:.2f} | {acceptance:.2f} |",
             flush=True,
         )
 

@@ -2,8 +2,8 @@
 
 Two standard normals a, b and the metric a + b + offset (the design's one entry): P(metric > t)
 = 1 - Φ((t - offset) / sqrt(2)). With a uniform u in place of b (a bounded name, which subset
-simulation moves through a logit), P(a + u > t) = G(t) - G(t - 1), where G(s) = s Φ̄(s) - φ(s)
-is an antiderivative of Φ̄ = 1 - Φ.
+simulation moves through its quantile function), P(a + u > t) = G(t) - G(t - 1), where
+G(s) = s Φ̄(s) - φ(s) is an antiderivative of Φ̄ = 1 - Φ.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import assay
 from assay.cases import toy
 from assay.certify.rules import clopper_pearson
 from assay.failure.monte_carlo import BLOCK
+from assay.failure.standard_normal import standard_normal_space
 
 OFFSET = 0.5
 
@@ -113,36 +114,54 @@ def test_subset_simulation_finds_a_rare_probability_with_few_simulations(normals
         method="subset",
         simulations=4_000,
     )
-    # Over 30 keys, log(estimate) had a standard deviation of 0.37 at 4,000 samples per level;
-    # three of them are a factor exp(1.1) = 3.0.
-    assert truth / 3.0 < result.estimate < 3.0 * truth
+    # Over 30 keys, log(estimate) had a standard deviation of 0.18 at 4,000 samples per level
+    # (0.37 with the random-walk chains before); three of them are a factor exp(0.54) = 1.7.
+    assert truth / 1.7 < result.estimate < 1.7 * truth
     assert not result.exact and result.reached and result.failures is None
     assert result.lower < result.estimate < result.upper
     # Four or five levels of 4,000 samples, each after the first from 400 chains of 10 states
     # (3,600 new runs): at most 22,000 runs, where crude Monte Carlo would need
-    # (1 - p) / (p 0.37^2) = 730,000 for the same spread.
+    # (1 - p) / (p 0.18^2) = 3,100,000 for the same spread.
     assert len(result.levels) in (4, 5)
     assert result.simulations == 4_000 + 3_600 * len(result.levels) <= 22_000
     assert math.isclose(math.prod(result.conditional), result.estimate)
     assert list(result.levels) == sorted(result.levels)
-    assert all(0.05 < rate < 0.6 for rate in result.acceptance)
+    # The proposal's step adapts toward an acceptance of 0.44; over 30 keys every level's
+    # was in [0.38, 0.53].
+    assert all(0.3 < rate < 0.6 for rate in result.acceptance)
 
 
-def test_subset_intervals_hold_at_their_confidence(normals):
+def _ten_normals() -> assay.DesignProblem:
+    """The sum of ten standard normals (one batched name) over sqrt(10), plus OFFSET: a
+    standard normal, so P(metric > t) is as for two."""
+    return assay.DesignProblem(
+        jnp.array([OFFSET]),
+        exogenous={"x": dist.Normal(jnp.zeros(10), 1.0)},
+        simulate=lambda theta, phi: jnp.sum(phi["x"]) / math.sqrt(10.0) + theta[0],
+        cost=lambda trace: trace,
+        upper=jnp.array([1.0]),
+    )
+
+
+@pytest.mark.parametrize("dimensions", [2, 10])
+def test_subset_intervals_hold_at_their_confidence(normals, dimensions):
     # 200 keys at p = 1e-5, 1,000 samples per level. Over keys 0-399 the 95% interval held in
-    # 97.8% (benchmarks/subset_coverage.py); if it holds in at least 95%, 180 or fewer of 200
-    # has probability below 0.002. Au and Beck's uncorrelated-levels interval held in 70%
-    # (28 of 40), which this fails.
+    # 100% in two dimensions and ten (benchmarks/subset_coverage.py; 97.8% and 91.2% with the
+    # random-walk chains before, which fail in ten); if it holds in at least 95%, 180 or fewer
+    # of 200 has probability below 0.002. Au and Beck's uncorrelated-levels interval held in
+    # 186 of these 200 in either dimension (70%, 28 of 40, with the random-walk chains).
     truth = 1e-5
+    problem = normals if dimensions == 2 else _ten_normals()
+    threshold = _threshold(truth) if dimensions == 2 else OFFSET + scipy.stats.norm.isf(truth)
     held = sum(
         result.lower <= truth <= result.upper
         for result in (
             assay.failure_probability(
-                normals,
-                normals.design,
+                problem,
+                problem.design,
                 key=jax.random.key(seed),
                 metric="cost",
-                threshold=_threshold(truth),
+                threshold=float(threshold),
                 method="subset",
                 simulations=1_000,
             )
@@ -152,7 +171,7 @@ def test_subset_intervals_hold_at_their_confidence(normals):
     assert held > 180
 
 
-def test_subset_simulation_moves_a_bounded_name_through_its_bijection():
+def test_subset_simulation_moves_a_bounded_name_through_its_quantile_function():
     problem = _sum_problem(dist.Uniform(0.0, 1.0))
     truth = _bounded_exact(4.0)  # 3.8e-4
     result = assay.failure_probability(
@@ -164,10 +183,46 @@ def test_subset_simulation_moves_a_bounded_name_through_its_bijection():
         method="subset",
         simulations=2_000,
     )
-    # Over 30 keys, log(estimate / truth) had mean 0.0 and standard deviation 0.35 at 2,000
-    # samples per level; three of them are a factor exp(1.05) = 2.9.
-    assert truth / 2.9 < result.estimate < 2.9 * truth
+    # Over 30 keys, log(estimate / truth) had mean -0.04 and standard deviation 0.18 at 2,000
+    # samples per level (0.35 with the random-walk chains before); three of them are a factor
+    # exp(0.55) = 1.7.
+    assert truth / 1.7 < result.estimate < 1.7 * truth
     assert len(result.levels) == 3 and result.reached
+
+
+def test_standard_normal_coordinates_invert_each_law_numpyro_can():
+    covariance = jnp.array([[4.0, 1.0], [1.0, 2.0]])
+    laws = {
+        "n": (dist.Normal(1.0, 2.0), scipy.stats.norm(1.0, 2.0)),
+        "ln": (dist.LogNormal(0.5, 0.3), scipy.stats.lognorm(0.3, scale=math.exp(0.5))),
+        "e": (dist.Exponential(2.0), scipy.stats.expon(scale=0.5)),
+        "u": (dist.Uniform(1.0, 3.0).expand([2]).to_event(1), scipy.stats.uniform(1.0, 2.0)),
+    }
+    exogenous = {name: law for name, (law, _) in laws.items()}
+    exogenous["m"] = dist.MultivariateNormal(jnp.zeros(2), covariance)
+    exogenous["beta"] = dist.Beta(2.0, 3.0)  # its icdf needs TensorFlow Probability
+    problem = assay.DesignProblem(
+        jnp.array([0.0]),
+        exogenous=exogenous,
+        simulate=lambda theta, phi: phi["n"] + theta[0],
+        cost=lambda trace: trace,
+    )
+    space = standard_normal_space(problem, "subset")
+    assert space.exact == ("e", "ln", "m", "n", "u") and space.unconstrained == ("beta",)
+    u = jnp.linspace(-2.0, 2.5, space.size)
+    pieces = np.split(np.asarray(u), [1, 2, 3, 5, 6])  # the names' coordinates, sorted
+    parts = dict(zip(["beta", "e", "ln", "m", "n", "u"], pieces, strict=True))
+    phi = space.exogenous(u)
+    for name, (_, reference) in laws.items():
+        expected = reference.ppf(scipy.stats.norm.cdf(parts[name]))
+        np.testing.assert_allclose(np.asarray(phi[name]).reshape(-1), expected, rtol=1e-12)
+    np.testing.assert_allclose(phi["m"], np.linalg.cholesky(covariance) @ parts["m"], rtol=1e-12)
+    np.testing.assert_allclose(space.vector(phi), u, atol=1e-12)
+    # Only the Beta's logit coordinate is weighed: its density there over the standard normal.
+    z = float(parts["beta"][0])
+    b = 1.0 / (1.0 + math.exp(-z))
+    weight = scipy.stats.beta(2.0, 3.0).logpdf(b) + math.log(b * (1.0 - b))
+    assert math.isclose(space.log_weight(u), weight - scipy.stats.norm.logpdf(z), rel_tol=1e-12)
 
 
 def test_subset_simulation_refuses_what_it_cannot_move(normals):

@@ -53,14 +53,15 @@ def failure_probability(
     size.
 
     `method="subset"` (subset simulation, Au and Beck 2001) writes a small probability as a
-    product of conditional ones of about `p0` each, estimated from Markov chains (BlackJAX's
-    random-walk Metropolis) over the exogenous parameters in unconstrained coordinates. It
-    needs about N log(p) / log(p0) runs for N samples per level, so it reaches 1e-6 and below.
-    Its interval is approximate: a log-normal interval from Au and Beck's coefficient of
+    product of conditional ones of about `p0` each, estimated from Markov chains (adaptive
+    conditional sampling, a Crank-Nicolson move run by BlackJAX's Metropolis-Hastings) over
+    the exogenous parameters in standard-normal coordinates. It needs about
+    N log(p) / log(p0) runs for N samples per level, so it reaches 1e-6 and below. Its
+    interval is approximate: a log-normal interval from Au and Beck's coefficient of
     variation, taken at their upper end for correlated levels (`assay.failure.subset`), which
-    held the truth in 91-98% of 95% intervals on the closed-form problems of
-    docs/failure.md. Every varying exogenous name needs a continuous support
-    and the problem no joint `sampler`.
+    held the truth in 99.8-100% of 95% intervals on the closed-form problems of
+    docs/failure.md, in two dimensions and ten. Every varying exogenous name needs a
+    continuous support and the problem no joint `sampler`.
 
     Args:
         problem: the design problem.
@@ -78,8 +79,9 @@ def failure_probability(
         p0: `"subset"` only: each intermediate level's conditional probability (default 0.1),
             in (0, 0.5].
         max_levels: `"subset"` only: the most intermediate levels (default 20).
-        proposal_scale: `"subset"` only: the random walk's step over the seeds' standard
-            deviation in each unconstrained coordinate (default 2.38 / sqrt(d)).
+        proposal_scale: `"subset"` only: the Crank-Nicolson step over the seeds' standard
+            deviation in each standard-normal coordinate, fixed (default: adapted toward an
+            acceptance of 0.44, from 0.6).
 
     Returns:
         The estimate, its interval and the method's diagnostics.

@@ -4,18 +4,28 @@ P(metric > t) = P(metric > b_1) P(metric > b_2 | metric > b_1) ... P(metric > t 
 with each intermediate level b_i the `p0`-quantile from the top of the metric over `N` samples
 of the prior conditioned on exceeding the level before. The first level's samples are plain
 draws; each later level's come from Markov chains started at the samples above the new level
-(`p0 N` seeds, `1 / p0` states each, the seed first), run by BlackJAX's random-walk Metropolis
-(`blackjax.rmh`) on the prior restricted to {metric > b_i} in unconstrained coordinates
-(`assay.failure.unconstrained`). A chain's state carries its metric value, so each proposal
-costs one simulation and no state is simulated twice.
+(`p0 N` seeds, `1 / p0` states each, the seed first) on the prior restricted to {metric > b_i}.
+
+The chains move in standard-normal coordinates u (`assay.failure.standard_normal`), where the
+prior is N(0, I), by Papaioannou et al.'s adaptive conditional sampling ("MCMC algorithms for
+subset simulation", 2015): a preconditioned Crank-Nicolson proposal u' = ρ u + σ ξ, ξ ~ N(0, I),
+with σ_j = min(1, λ s_j) in coordinate j (s_j the seeds' standard deviation there) and
+ρ_j = sqrt(1 - σ_j²). The proposal is reversible for N(0, I), so BlackJAX's Metropolis-Hastings
+(`blackjax.rmh` with the proposal's density) accepts exactly the proposals above the level,
+whatever the dimension. The chains of a level run in (up to) ten groups, one after another;
+after each, log λ moves by (its acceptance - 0.44) / sqrt(group number), toward the 0.44 that
+Papaioannou et al. recommend. λ starts at 0.6 and each level starts from the last one's. A
+name without an invertible law keeps unconstrained coordinates, and the acceptance weighs its
+density relative to N(0, I). A chain's state carries its metric value, so each proposal costs
+one simulation and no state is simulated twice.
 
 The interval is approximate, a log-normal interval from a coefficient of variation δ. Each
 level's δ_i is Au and Beck's: its binomial variance, inflated by the correlation of the
 indicators along the chains (`squared_variation`). The levels are not independent (a level's
 chains start from the last level's samples), and Au and Beck bound the total between
 sqrt(Σ δ_i²) (uncorrelated levels) and Σ δ_i (fully correlated ones). The lower end, which
-most implementations state, held the truth in 70% of 95% intervals on a two-normal problem at
-p = 1e-5; the interval here takes the upper end, δ = Σ δ_i, which held it in 97%
+most implementations state, held the truth in 90% of 95% intervals on a two-normal problem at
+p = 1e-5; the interval here takes the upper end, δ = Σ δ_i, which held it in all 400
 (docs/failure.md has the measurements, `python -m benchmarks.subset_coverage` makes them).
 """
 
@@ -33,10 +43,19 @@ import scipy.stats
 
 from assay._types import Design, Key
 from assay.failure.result import FailureProbability
-from assay.failure.unconstrained import unconstrained_space
+from assay.failure.standard_normal import standard_normal_space
 from assay.problem import DesignProblem
 
 __all__ = ["squared_variation", "subset_simulation"]
+
+TARGET_ACCEPTANCE = 0.44
+"""The acceptance rate the adaptive proposal aims at (Papaioannou et al. 2015)."""
+
+INITIAL_SCALE = 0.6
+"""λ, the proposal's step over the seeds' standard deviation, at the first level."""
+
+GROUPS = 10
+"""The most groups of chains a level runs one after another, adapting λ after each."""
 
 
 def subset_simulation(
@@ -68,9 +87,9 @@ def subset_simulation(
         level_size: samples per level (Au and Beck's N).
         p0: the conditional probability of each intermediate level.
         max_levels: the most intermediate levels.
-        proposal_scale: the random walk's step in each unconstrained coordinate, in units of
-            that coordinate's standard deviation over the seeds; `None` takes 2.38 / sqrt(d)
-            (d the number of coordinates), the optimal scale of a random walk on a Gaussian.
+        proposal_scale: λ, the proposal's step in each standard-normal coordinate over the
+            seeds' standard deviation there (capped at a step of 1, an independent draw),
+            fixed at every level; `None` adapts it toward an acceptance of 0.44, from 0.6.
         confidence: the two-sided confidence of the approximate interval.
 
     Example:
@@ -80,13 +99,14 @@ def subset_simulation(
         >>> len(result.levels) >= 1, result.simulations == 100 + 90 * len(result.levels)
         (True, True)
     """
-    space = unconstrained_space(problem, "subset")
+    space = standard_normal_space(problem, "subset")
     seeds = round(level_size * p0)
     steps = level_size // seeds
-    scale = 2.38 / math.sqrt(space.size) if proposal_scale is None else proposal_scale
-    first_level, next_level = _compiled_levels(problem, metric, seeds, steps)
+    adapt = proposal_scale is None
+    log_scale = math.log(INITIAL_SCALE if proposal_scale is None else proposal_scale)
+    first_level, next_level = _compiled_levels(problem, metric, seeds, steps, adapt)
 
-    z, values = (np.asarray(x) for x in first_level(design, jax.random.fold_in(key, 0)))
+    u, values = (np.asarray(x) for x in first_level(design, jax.random.fold_in(key, 0)))
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         raise ValueError(
@@ -108,10 +128,10 @@ def subset_simulation(
             break  # every sample has the same metric value: the levels cannot rise
         conditional.append(above.size / flat.size)
         variations.append(squared_variation(values > level))
-        points = z.reshape(flat.size, space.size)
+        points = u.reshape(flat.size, space.size)
         spread = np.std(points[above], axis=0)
         spread = np.where(spread > 0, spread, np.std(points, axis=0))
-        sigma = scale * np.where(spread > 0, spread, 1.0)
+        spread = np.where(spread > 0, spread, 1.0)
         chosen = above[np.arange(seeds) % above.size]
         levels.append(level)
         outcome = next_level(
@@ -120,9 +140,11 @@ def subset_simulation(
             jnp.asarray(points[chosen]),
             jnp.asarray(flat[chosen]),
             jnp.asarray(level),
-            jnp.asarray(sigma),
+            jnp.asarray(spread),
+            jnp.asarray(log_scale),
         )
-        z, values, accepted = (np.asarray(x) for x in outcome)
+        u, values, accepted, final = (np.asarray(x) for x in outcome)
+        log_scale = float(final)
         acceptance.append(float(np.mean(accepted)))
     last = float(np.mean(values > threshold))
     conditional.append(last)
@@ -200,22 +222,31 @@ def squared_variation(indicator: np.ndarray) -> float:
     return float((1.0 - fraction) / (count * fraction) * (1.0 + max(gamma, 0.0)))
 
 
+def _groups(seeds: int) -> int:
+    """The groups a level's `seeds` chains run in: the largest divisor of `seeds` up to
+    `GROUPS`, so that every group has as many chains."""
+    return max(g for g in range(1, min(GROUPS, seeds) + 1) if seeds % g == 0)
+
+
 @functools.lru_cache(maxsize=8)
-def _compiled_levels(problem: DesignProblem, metric: str, seeds: int, steps: int) -> tuple:
+def _compiled_levels(
+    problem: DesignProblem, metric: str, seeds: int, steps: int, adapt: bool
+) -> tuple:
     """The first level's draws and a later level's chains, each compiled once for a problem,
-    a metric and a level's shape (kept for the last few, so a second threshold or key does not
-    compile again)."""
-    space = unconstrained_space(problem, "subset")
+    a metric, a level's shape and whether λ adapts (kept for the last few, so a second
+    threshold or key does not compile again)."""
+    space = standard_normal_space(problem, "subset")
     function = problem.metric(metric)
     size = seeds * steps
+    groups = _groups(seeds)
 
-    def value(design: Design, z: jax.Array) -> jax.Array:
-        return jnp.asarray(function(problem.simulate(design, space.exogenous(z))))
+    def value(design: Design, u: jax.Array) -> jax.Array:
+        return jnp.asarray(function(problem.simulate(design, space.exogenous(u))))
 
     @jax.jit
     def first_level(design: Design, level_key: Key) -> tuple[jax.Array, jax.Array]:
-        z = jax.vmap(space.vector)(problem.sample_exogenous(level_key, size))
-        return z, jax.vmap(value, in_axes=(None, 0))(design, z)
+        u = jax.vmap(space.vector)(problem.sample_exogenous(level_key, size))
+        return u, jax.vmap(value, in_axes=(None, 0))(design, u)
 
     @jax.jit
     def next_level(
@@ -224,34 +255,63 @@ def _compiled_levels(problem: DesignProblem, metric: str, seeds: int, steps: int
         starts: jax.Array,
         start_values: jax.Array,
         level: jax.Array,
-        sigma: jax.Array,
-    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        spread: jax.Array,
+        log_scale: jax.Array,
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         def log_density(position: tuple[jax.Array, jax.Array]) -> jax.Array:
-            z, metric_value = position
-            return jnp.where(metric_value > level, space.log_density(z), -jnp.inf)
+            u, metric_value = position
+            prior = space.log_weight(u) - 0.5 * jnp.sum(u**2)
+            return jnp.where(metric_value > level, prior, -jnp.inf)
 
-        def propose(step_key: Key, position: tuple[jax.Array, jax.Array]) -> tuple:
-            moved = position[0] + sigma * jax.random.normal(step_key, position[0].shape)
-            return moved, value(design, moved)
+        def group(carry: tuple[jax.Array, jax.Array], inputs: tuple) -> tuple[tuple, tuple]:
+            log_scale, number = carry
+            group_key, group_starts, group_values = inputs
+            sigma = jnp.minimum(1.0, jnp.exp(log_scale) * spread)
+            rho = jnp.sqrt(1.0 - sigma**2)
 
-        sampler = blackjax.rmh(log_density, propose)
+            def propose(step_key: Key, position: tuple[jax.Array, jax.Array]) -> tuple:
+                moved = rho * position[0] + sigma * jax.random.normal(step_key, position[0].shape)
+                return moved, value(design, moved)
 
-        def chain(
-            chain_key: Key, z: jax.Array, z_value: jax.Array
-        ) -> tuple[jax.Array, jax.Array, jax.Array]:
-            def step(state: Any, step_key: Key) -> tuple[Any, Any]:
-                state, info = sampler.step(step_key, state)
-                return state, (state.position, info.is_accepted)
+            def proposal_log_density(start: Any, end: Any) -> jax.Array:
+                mean = rho * start.position[0]
+                return jnp.sum(jax.scipy.stats.norm.logpdf(end.position[0], mean, sigma))
 
-            keys = jax.random.split(chain_key, steps - 1)
-            visited: Any = jax.lax.scan(step, sampler.init((z, z_value)), keys)[1]
-            (zs, values), accepted = visited
-            return (
-                jnp.concatenate([z[None], zs]),
-                jnp.concatenate([z_value[None], values]),
-                jnp.mean(accepted.astype(jnp.result_type(float))),
-            )
+            sampler = blackjax.rmh(log_density, propose, proposal_log_density)
 
-        return jax.vmap(chain)(jax.random.split(level_key, seeds), starts, start_values)
+            def chain(chain_key: Key, u: jax.Array, u_value: jax.Array) -> tuple:
+                def step(state: Any, step_key: Key) -> tuple[Any, Any]:
+                    state, info = sampler.step(step_key, state)
+                    return state, (state.position, info.is_accepted)
+
+                keys = jax.random.split(chain_key, steps - 1)
+                visited: Any = jax.lax.scan(step, sampler.init((u, u_value)), keys)[1]
+                (us, values), accepted = visited
+                return (
+                    jnp.concatenate([u[None], us]),
+                    jnp.concatenate([u_value[None], values]),
+                    jnp.mean(accepted.astype(jnp.result_type(float))),
+                )
+
+            chain_keys = jax.random.split(group_key, group_starts.shape[0])
+            us, values, accepted = jax.vmap(chain)(chain_keys, group_starts, group_values)
+            if adapt:
+                log_scale = log_scale + (jnp.mean(accepted) - TARGET_ACCEPTANCE) / jnp.sqrt(number)
+            return (log_scale, number + 1.0), (us, values, accepted)
+
+        per = seeds // groups
+        inputs = (
+            jax.random.split(level_key, groups),
+            starts.reshape(groups, per, -1),
+            start_values.reshape(groups, per),
+        )
+        carry = (log_scale, jnp.ones((), jnp.result_type(float)))
+        (final, _), (us, values, accepted) = jax.lax.scan(group, carry, inputs)
+        return (
+            us.reshape(seeds, steps, -1),
+            values.reshape(seeds, steps),
+            accepted.reshape(seeds),
+            final,
+        )
 
     return first_level, next_level
