@@ -22,7 +22,13 @@ from assay.certify import (
     sensitivity,
     slope_maxima,
 )
-from assay.failure import FailureProbability, failure_probability
+from assay.failure import (
+    FailureMode,
+    FailureModes,
+    FailureProbability,
+    failure_probability,
+    falsify,
+)
 from assay.optimize import (
     CMAES,
     LBFGSB,
@@ -50,6 +56,8 @@ __all__ = [
     "Case",
     "Certificate",
     "DesignProblem",
+    "FailureMode",
+    "FailureModes",
     "FailureProbability",
     "GEVFit",
     "IterationRecord",
@@ -65,6 +73,7 @@ __all__ = [
     "enable_double_precision",
     "executors",
     "failure_probability",
+    "falsify",
     "fit_gev",
     "ks_soundness",
     "optimize",

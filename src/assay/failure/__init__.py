@@ -2,11 +2,21 @@
 
 `failure_probability` (probability.py) checks its arguments and runs the method asked for:
 crude Monte Carlo with an exact interval (monte_carlo.py) or subset simulation with an
-approximate one (subset.py, over the unconstrained coordinates of unconstrained.py); both
-return a `FailureProbability` (result.py).
+approximate one (subset.py, over the standard-normal coordinates of standard_normal.py); both
+return a `FailureProbability` (result.py). `falsify` (falsify.py) searches for failures that
+are likely under the prior with BlackJAX's chains and returns `FailureModes` (modes.py).
 """
 
+from assay.failure.falsify import falsify
+from assay.failure.modes import FailureMode, FailureModes
 from assay.failure.probability import METHODS, failure_probability
 from assay.failure.result import FailureProbability
 
-__all__ = ["METHODS", "FailureProbability", "failure_probability"]
+__all__ = [
+    "METHODS",
+    "FailureMode",
+    "FailureModes",
+    "FailureProbability",
+    "failure_probability",
+    "falsify",
+]
