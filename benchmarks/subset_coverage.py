@@ -1,4 +1,4 @@
-"""How often subset simulation's 95% interval holds the truth, on problems known in closed form.
+"""How often a method's 95% interval holds the truth, on problems known in closed form.
 
 Each row runs `assay.failure_probability(..., method="subset")` with keys 0..R-1 on a problem
 whose failure probability has a closed form, and prints the fraction of intervals that hold the
@@ -6,10 +6,14 @@ truth, the mean estimate over the truth, the estimates' spread (standard deviati
 beside the mean stated coefficient of variation, and the chains' mean acceptance rate.
 docs/failure.md quotes the table.
 
-Run: `python -m benchmarks.subset_coverage` (about a minute on 2 cores).
+Run: `python -m benchmarks.subset_coverage` (about a minute on 2 cores). With the argument
+`is`, the same problems go to importance sampling (`method="is"`) with 20,000 runs each (the
+fitting's included) and keys 0..99, and the acceptance column is the mean number of
+cross-entropy levels instead (about two minutes).
 """
 
 import math
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -54,14 +58,17 @@ def _rows() -> list[tuple[str, assay.DesignProblem, float, float, int, int]]:
     ]
 
 
-def main() -> None:
+def main(method: str = "subset") -> None:
     assay.enable_double_precision()
     print(
-        "| problem | p | samples per level | keys | 95% intervals holding the truth "
-        "| mean estimate / p | spread of the estimates | mean stated CoV | mean acceptance |"
+        f"| problem | p | {'runs' if method == 'is' else 'samples per level'} | keys | 95% "
+        "intervals holding the truth | mean estimate / p | spread of the estimates | mean "
+        f"stated CoV | {'mean levels' if method == 'is' else 'mean acceptance'} |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for label, problem, threshold, truth, size, keys in _rows():
+        if method == "is":
+            size, keys = 20_000, 100
         results = [
             assay.failure_probability(
                 problem,
@@ -69,7 +76,7 @@ def main() -> None:
                 key=jax.random.key(seed),
                 metric="cost",
                 threshold=float(threshold),
-                method="subset",
+                method=method,
                 simulations=size,
             )
             for seed in range(keys)
@@ -78,13 +85,18 @@ def main() -> None:
         held = np.mean([r.lower <= truth <= r.upper for r in results])
         stated = np.mean([r.coefficient_of_variation for r in results])
         spread = estimates.std() / estimates.mean()
-        acceptance = np.mean([rate for r in results for rate in r.acceptance])
+        digits = 3 if method == "is" else 2
+        if method == "is":
+            last = f"{np.mean([len(r.levels) for r in results]):.1f}"
+        else:
+            last = f"{np.mean([rate for r in results for rate in r.acceptance]):.2f}"
         print(
             f"| {label} | {truth:.2g} | {size:,} | {keys} | {held:.3f} | "
-            f"{estimates.mean() / truth:.2f} | {spread:.2f} | {stated:.2f} | {acceptance:.2f} |",
+            f"{estimates.mean() / truth:.2f} | {spread:.{digits}f} | {stated:.{digits}f} | "
+            f"{last} |",
             flush=True,
         )
 
 
 if __name__ == "__main__":
-    main()
+    main(*sys.argv[1:2])

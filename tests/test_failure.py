@@ -262,9 +262,9 @@ def test_subset_simulation_refuses_what_it_cannot_move(normals):
         ({"metric": "peak"}, r"unknown metric 'peak'; this problem has \['cost'\]"),
         ({"simulations": 0}, "simulations must be a positive integer, got 0"),
         ({"confidence": 1.0}, r"confidence must be in \(0, 1\), e.g. 0.95; got 1.0"),
-        ({"method": "is"}, r"unknown method 'is'; choose one of \['mc', 'subset'\]"),
+        ({"method": "ce"}, r"unknown method 'ce'; choose one of \['mc', 'is', 'subset'\]"),
         ({"key": None}, "key is required"),
-        ({"p0": 0.2}, r"p0 is an option of method='subset', not of method='mc'"),
+        ({"p0": 0.2}, r"p0 is an option of method='is' and method='subset', not of method='mc'"),
         (
             {"chunk_size": 1_500},
             r"chunk_size must be a multiple of 1000 \(.*\), got 1500; pass 1000",
@@ -273,6 +273,21 @@ def test_subset_simulation_refuses_what_it_cannot_move(normals):
         ({"method": "subset", "simulations": 1_005}, r"pass simulations=1000"),
         ({"method": "subset", "p0": 0.7}, r"p0 must be in \(0, 0.5\]"),
         ({"method": "subset", "chunk_size": 1_000}, "chunk_size is an option of method='mc'"),
+        ({"method": "is", "defensive": 0.0}, r"defensive must be in \(0, 1\), e.g. 0.1; got 0.0"),
+        ({"method": "is", "defensive": 1.0}, r"defensive must be in \(0, 1\)"),
+        ({"method": "is", "components": 0}, "components must be a positive integer, got 0"),
+        ({"method": "is", "fit_size": 1}, r"fit_size must be at least 2 \(draws per level\)"),
+        ({"method": "is", "p0": 0.7}, r"p0 must be in \(0, 0.5\]"),
+        ({"method": "is", "chunk_size": 1_500}, "chunk_size must be a multiple of 1000"),
+        (
+            {"method": "is", "simulations": 1_500, "fit_size": 1_000},
+            r"simulations=1500 leaves no room .* pass simulations=2000 or more",
+        ),
+        (
+            {"method": "is", "proposal_scale": 0.5},
+            r"proposal_scale is an option of method='subset', not of method='is'",
+        ),
+        ({"method": "mc", "defensive": 0.1}, "defensive is an option of method='is'"),
     ],
 )
 def test_bad_input_is_refused_before_any_simulation(normals, options, message):
@@ -293,3 +308,138 @@ def test_mc_on_the_toy_case_agrees_with_its_metric():
     draws = problem.sample_exogenous(jax.random.fold_in(key, 0), BLOCK)
     expected = np.sum(np.asarray(problem.evaluate(problem.design, draws, "peak")) > 1.4)
     assert result.failures == int(expected) > 0
+
+
+def test_importance_sampling_finds_a_rare_probability_with_few_simulations(normals):
+    truth = 1e-5
+    result = assay.failure_probability(
+        normals,
+        normals.design,
+        key=jax.random.key(0),
+        metric="cost",
+        threshold=_threshold(truth),
+        method="is",
+        simulations=20_000,
+    )
+    # Over keys 0-99, the estimates' spread (standard deviation over mean) was 0.018 and the
+    # stated coefficient of variation 0.018 on average; four of them are 7%.
+    assert abs(result.estimate / truth - 1.0) < 4 * 0.018
+    assert result.lower < truth < result.upper
+    assert result.method == "is" and not result.exact and result.reached
+    assert result.simulations == 20_000 and result.coefficient_of_variation < 0.03
+    # Three cross-entropy levels of 1,000 draws, the last at the threshold; the estimate's
+    # 17,000 runs had about 9,000 failures, worth over 1,000 equally weighted ones.
+    assert len(result.levels) == 3 and result.levels[-1] == _threshold(truth)
+    assert result.failures > 5_000 and result.effective_sample_size > 1_000
+    # Crude Monte Carlo would need (1 - p) / (p δ²) runs for the same coefficient of variation
+    # δ: over 10^8, where importance sampling ran 20,000.
+    assert (1.0 - truth) / (truth * result.coefficient_of_variation**2) > 1e8
+
+
+def test_importance_sampling_intervals_hold_at_their_confidence(normals):
+    # 100 keys at p = 1e-3 with 4,000 runs each (2,000 or fewer for the fitting, 500 a
+    # level). Over keys 0-299 the 95% interval held in 94.7% (and at p = 1e-5 with 20,000 runs
+    # in 96 of keys 0-99). If it holds in 95%, 88 or fewer of 100 has probability 0.004.
+    truth = 1e-3
+    held = sum(
+        result.lower <= truth <= result.upper
+        for result in (
+            assay.failure_probability(
+                normals,
+                normals.design,
+                key=jax.random.key(seed),
+                metric="cost",
+                threshold=_threshold(truth),
+                method="is",
+                simulations=4_000,
+                fit_size=500,
+            )
+            for seed in range(100)
+        )
+    )
+    assert held > 88
+
+
+def test_importance_sampling_covers_both_modes_of_a_two_sided_failure():
+    # |a| + offset > t fails for a far above 0 and far below: two modes, each of half the
+    # probability, that a single Gaussian would cover only by spanning the prior's centre.
+    problem = assay.DesignProblem(
+        jnp.array([OFFSET]),
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Normal(0.0, 1.0)},
+        simulate=lambda theta, phi: jnp.abs(phi["a"]) + 0.0 * phi["b"] + theta[0],
+        cost=lambda trace: trace,
+        upper=jnp.array([1.0]),
+    )
+    truth = 1e-5
+    result = assay.failure_probability(
+        problem,
+        problem.design,
+        key=jax.random.key(0),
+        metric="cost",
+        threshold=OFFSET + float(scipy.stats.norm.isf(truth / 2.0)),
+        method="is",
+        simulations=4_000,
+        fit_size=500,
+    )
+    # Over keys 0-49 the spread was 0.049 and every interval held the truth; a proposal on
+    # one mode only would estimate half of it (and miss it by far more than four spreads).
+    assert abs(result.estimate / truth - 1.0) < 4 * 0.049
+    assert result.lower < truth < result.upper and result.reached
+
+
+def test_importance_sampling_weighs_a_name_in_unconstrained_coordinates():
+    # Beta(1, 1) is uniform on (0, 1), but NumPyro has no icdf for a Beta: b keeps its logit
+    # coordinate, whose prior density relative to N(0, 1) enters every weight.
+    problem = _sum_problem(dist.Beta(1.0, 1.0))
+    assert standard_normal_space(problem, "is").unconstrained == ("b",)
+    truth = _bounded_exact(4.0)  # 3.8e-4
+    result = assay.failure_probability(
+        problem,
+        problem.design,
+        key=jax.random.key(0),
+        metric="cost",
+        threshold=4.0 + OFFSET,
+        method="is",
+        simulations=4_000,
+        fit_size=500,
+    )
+    assert result.lower < truth < result.upper and result.coefficient_of_variation < 0.1
+
+
+def test_importance_sampling_warns_when_few_failures_carry_the_estimate(normals, caplog):
+    # One cross-entropy level of 500 draws ends far below the threshold of p = 1e-5, so the
+    # proposal rarely fails and its failures carry large weights.
+    with caplog.at_level("WARNING", logger="assay.failure"):
+        result = assay.failure_probability(
+            normals,
+            normals.design,
+            key=jax.random.key(0),
+            metric="cost",
+            threshold=_threshold(1e-5),
+            method="is",
+            simulations=4_000,
+            fit_size=500,
+            max_levels=1,
+        )
+    assert not result.reached and len(result.levels) == 1
+    assert result.effective_sample_size < 100
+    assert "effective sample size of the failing draws" in caplog.text
+    assert "did not reach the threshold" in caplog.text
+
+
+def test_importance_sampling_does_not_depend_on_the_chunk_size(normals):
+    results = [
+        assay.failure_probability(
+            normals,
+            normals.design,
+            key=jax.random.key(1),
+            metric="cost",
+            threshold=_threshold(1e-3),
+            method="is",
+            simulations=4_000,
+            fit_size=500,
+            chunk_size=chunk,
+        )
+        for chunk in (1_000, 10_000)
+    ]
+    assert results[0] == results[1]
