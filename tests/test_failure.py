@@ -443,3 +443,20 @@ def test_importance_sampling_does_not_depend_on_the_chunk_size(normals):
         for chunk in (1_000, 10_000)
     ]
     assert results[0] == results[1]
+
+
+def test_every_method_refuses_a_metric_that_is_not_finite():
+    # The metric is NaN wherever a > 2 (2.3% of draws): a failure there is undecidable.
+    problem = assay.DesignProblem(
+        jnp.array([OFFSET]),
+        exogenous={"a": dist.Normal(0.0, 1.0), "b": dist.Normal(0.0, 1.0)},
+        simulate=lambda theta, phi: jnp.where(phi["a"] > 2.0, jnp.nan, phi["a"] + phi["b"]),
+        cost=lambda trace: trace,
+        upper=jnp.array([1.0]),
+    )
+    settings = dict(key=jax.random.key(0), metric="cost", threshold=3.0)
+    for method in ("mc", "subset", "is"):
+        with pytest.raises(ValueError, match=r"'cost' is not finite .* make the metric finite"):
+            assay.failure_probability(problem, problem.design, method=method, **settings)
+    with pytest.raises(ValueError, match=r"'cost' is not finite at draw .* of the pilot draws"):
+        assay.falsify(problem, problem.design, method="mala", chains=4, steps=32, **settings)

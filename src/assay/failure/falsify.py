@@ -42,8 +42,14 @@ import numpy as np
 
 from assay._batch import check_key
 from assay._types import Design, Key
+from assay.failure._checks import (
+    check_design,
+    check_finite,
+    finite_number,
+    positive,
+    positive_integer,
+)
 from assay.failure.modes import FailureMode, FailureModes, leader_clusters, split_rhat
-from assay.failure.probability import _check_design, _finite_number, _positive_integer
 from assay.failure.unconstrained import UnconstrainedSpace, unconstrained_space
 from assay.problem import DesignProblem
 
@@ -162,18 +168,18 @@ def falsify(
     if not isinstance(metric, str):
         raise ValueError(f"metric must be a metric's name, got {metric!r}")
     problem.metric(metric)
-    threshold = _finite_number(threshold, "threshold", "a failure is a run above it")
-    _check_design(problem, design)
-    chains = _positive_integer(chains, "chains")
-    steps = _positive_integer(steps, "steps")
-    pilot = _positive_integer(max(256, chains) if pilot is None else pilot, "pilot")
+    threshold = finite_number(threshold, "threshold", "a failure is a run above it")
+    check_design(problem, design)
+    chains = positive_integer(chains, "chains")
+    steps = positive_integer(steps, "steps")
+    pilot = positive_integer(max(256, chains) if pilot is None else pilot, "pilot")
     if pilot < chains:
         raise ValueError(
             f"pilot must be at least chains (the chains start at the first pilot draws), got "
             f"pilot={pilot} and chains={chains}; pass pilot={chains} or more"
         )
     if radius is not None:
-        radius = _positive(radius, "radius", "a distance in standardized coordinates")
+        radius = positive(radius, "radius", "a distance in standardized coordinates")
     try:
         space = unconstrained_space(problem, method)
     except ValueError as error:
@@ -183,11 +189,11 @@ def falsify(
             )
         ) from None
     radius = math.sqrt(space.size) + 2.0 if radius is None else radius
-    fraction = _finite_number(0.5 if tempering is None else tempering, "tempering", "a fraction")
+    fraction = finite_number(0.5 if tempering is None else tempering, "tempering", "a fraction")
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"tempering must be in [0, 1), e.g. 0.5; got {fraction!r}")
     tempered = round(fraction * steps) if method != "random" else 0
-    count = _positive_integer(8 if stages is None else stages, "stages") if tempered else 1
+    count = positive_integer(8 if stages is None else stages, "stages") if tempered else 1
     if tempered and count > tempered:
         raise ValueError(
             f"stages={count} is more than the {tempered} tempering steps (tempering * steps); "
@@ -198,24 +204,18 @@ def falsify(
             f"tempering={fraction!r} leaves no quench step of the {steps} steps; pass a smaller "
             "tempering fraction or more steps"
         )
-    final = _positive(1.0 if tau is None else tau, "tau", "the tilt's strength")
-    width = None if scale is None else _positive(scale, "scale", "a width in the metric's units")
+    final = positive(1.0 if tau is None else tau, "tau", "the tilt's strength")
+    width = None if scale is None else positive(scale, "scale", "a width in the metric's units")
     leapfrogs = 1
     if method == "hmc":
-        leapfrogs = _positive_integer(
+        leapfrogs = positive_integer(
             8 if integration_steps is None else integration_steps, "integration_steps"
         )
     first = {"mala": 0.5, "hmc": 0.25}.get(method, 2.38 / math.sqrt(space.size))
-    first = first if step_size is None else _positive(step_size, "step_size", "a step")
+    first = first if step_size is None else positive(step_size, "step_size", "a step")
     draw, evaluate, log_prior = _compiled_draws(problem, metric, pilot, chains)
     z, values = (np.asarray(x) for x in draw(design, jax.random.fold_in(key, 0)))
-    bad = np.flatnonzero(~np.isfinite(values))
-    if bad.size:
-        raise ValueError(
-            f"metric {metric!r} is not finite at pilot draw {bad[0]} (drawn from "
-            "jax.random.fold_in(key, 0)); a failure must be decidable: make the metric finite "
-            "on every draw"
-        )
+    check_finite(values, metric, "the pilot draws (drawn from jax.random.fold_in(key, 0))")
     center = z.mean(axis=0)
     spread = z.std(axis=0)
     spread = np.where(spread > 0, spread, 1.0)
@@ -297,14 +297,6 @@ def falsify(
     )
 
 
-def _positive(value: Any, name: str, meaning: str) -> float:
-    """`value` as a finite positive float, or a ValueError naming `name`."""
-    number = _finite_number(value, name, meaning)
-    if number <= 0:
-        raise ValueError(f"{name} must be positive ({meaning}), got {value!r}")
-    return number
-
-
 def _evaluate_rows(
     evaluate: Callable, design: Design, rows: np.ndarray, chunk: int
 ) -> tuple[np.ndarray, int]:
@@ -338,13 +330,11 @@ def _random(
     z, values, center, spread = first
     blocks = _compiled_blocks(problem, metric, chains, steps)
     more_z, more_values = (np.asarray(x) for x in blocks(design, jax.random.fold_in(key, 1)))
-    bad = np.argwhere(~np.isfinite(more_values))
-    if bad.size:
-        raise ValueError(
-            f"metric {metric!r} is not finite at draw {bad[0, 1]} of block {bad[0, 0]} (drawn "
-            f"from fold_in(fold_in(key, 1), {bad[0, 0]})); a failure must be decidable: make "
-            "the metric finite on every draw"
-        )
+    check_finite(
+        more_values,
+        metric,
+        "(block, draw) of the blocks drawn from fold_in(fold_in(key, 1), block)",
+    )
     every_z = np.concatenate([z, more_z.reshape(-1, space.size)])
     every_value = np.concatenate([values, more_values.reshape(-1)])
     failing = every_value > threshold

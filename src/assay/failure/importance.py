@@ -68,6 +68,7 @@ import scipy.stats
 
 from assay._types import Design, Key
 from assay.certify.rules import clopper_pearson
+from assay.failure._checks import check_finite
 from assay.failure.monte_carlo import BLOCK
 from assay.failure.result import FailureProbability
 from assay.failure.standard_normal import StandardNormalSpace, standard_normal_space
@@ -132,13 +133,11 @@ def importance_sampling(
         arrays = fit_draws(design, jax.random.fold_in(fitting_key, level_number), *mixture)
         u, values, log_prior, log_proposal = (np.asarray(x) for x in arrays)
         used += fit_size
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size:
-            raise ValueError(
-                f"metric {metric!r} is not finite at draw {bad[0]} of fitting level "
-                f"{level_number} (drawn from fold_in(fold_in(key, 0), {level_number})); a "
-                "failure must be decidable: make the metric finite on every draw"
-            )
+        check_finite(
+            values,
+            metric,
+            f"fitting level {level_number} (drawn from fold_in(fold_in(key, 0), {level_number}))",
+        )
         ordered = np.sort(values)[::-1]
         seeds = max(1, math.ceil(p0 * fit_size))
         level = float(0.5 * (ordered[seeds - 1] + ordered[min(seeds, fit_size - 1)]))

@@ -10,11 +10,9 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
-
 from assay._batch import check_key
-from assay._design_text import bound_rows
 from assay._types import Design, Key
+from assay.failure._checks import check_design, finite_number, positive_integer
 from assay.failure.importance import importance_sampling
 from assay.failure.monte_carlo import BLOCK, monte_carlo
 from assay.failure.result import FailureProbability
@@ -145,13 +143,13 @@ def failure_probability(
     if not isinstance(metric, str):
         raise ValueError(f"metric must be a metric's name, got {metric!r}")
     problem.metric(metric)
-    threshold = _finite_number(threshold, "threshold", "a failure is a run above it")
-    confidence = _finite_number(confidence, "confidence", "a level in (0, 1), e.g. 0.95")
+    threshold = finite_number(threshold, "threshold", "a failure is a run above it")
+    confidence = finite_number(confidence, "confidence", "a level in (0, 1), e.g. 0.95")
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), e.g. 0.95; got {confidence!r}")
-    _check_design(problem, design)
+    check_design(problem, design)
     if method in ("mc", "is"):
-        chunk = _positive_integer(10_000 if chunk_size is None else chunk_size, "chunk_size")
+        chunk = positive_integer(10_000 if chunk_size is None else chunk_size, "chunk_size")
         if chunk % BLOCK:
             raise ValueError(
                 f"chunk_size must be a multiple of {BLOCK} (the runs of one block of draws), "
@@ -174,7 +172,7 @@ def failure_probability(
             defensive=defensive,
         )
     if method == "mc":
-        runs = _positive_integer(100_000 if simulations is None else simulations, "simulations")
+        runs = positive_integer(100_000 if simulations is None else simulations, "simulations")
         return monte_carlo(
             problem,
             design,
@@ -185,10 +183,10 @@ def failure_probability(
             confidence=confidence,
             chunk_size=chunk,
         )
-    level = _finite_number(0.1 if p0 is None else p0, "p0", "a probability in (0, 0.5]")
+    level = finite_number(0.1 if p0 is None else p0, "p0", "a probability in (0, 0.5]")
     if not 0.0 < level <= 0.5:
         raise ValueError(f"p0 must be in (0, 0.5], e.g. 0.1; got {level!r}")
-    size = _positive_integer(1_000 if simulations is None else simulations, "simulations")
+    size = positive_integer(1_000 if simulations is None else simulations, "simulations")
     seeds = round(size * level)
     if seeds < 1 or not math.isclose(size * level, seeds) or size % seeds or size == seeds:
         states = max(2, round(1.0 / level))
@@ -198,7 +196,7 @@ def failure_probability(
             f"{max(states, size - size % states)} or a p0 of 1 / (a whole number)"
         )
     if proposal_scale is not None:
-        proposal_scale = _finite_number(proposal_scale, "proposal_scale", "a positive step")
+        proposal_scale = finite_number(proposal_scale, "proposal_scale", "a positive step")
         if proposal_scale <= 0:
             raise ValueError(f"proposal_scale must be positive, got {proposal_scale!r}")
     return subset_simulation(
@@ -209,7 +207,7 @@ def failure_probability(
         threshold=threshold,
         level_size=size,
         p0=level,
-        max_levels=_positive_integer(20 if max_levels is None else max_levels, "max_levels"),
+        max_levels=positive_integer(20 if max_levels is None else max_levels, "max_levels"),
         proposal_scale=proposal_scale,
         confidence=confidence,
     )
@@ -228,18 +226,18 @@ def _importance(
     **checked: Any,
 ) -> FailureProbability:
     """`method="is"`'s own options checked and defaulted, then `importance_sampling`."""
-    level = _finite_number(0.1 if p0 is None else p0, "p0", "a probability in (0, 0.5]")
+    level = finite_number(0.1 if p0 is None else p0, "p0", "a probability in (0, 0.5]")
     if not 0.0 < level <= 0.5:
         raise ValueError(f"p0 must be in (0, 0.5], e.g. 0.1; got {level!r}")
-    alpha = _finite_number(
+    alpha = finite_number(
         0.1 if defensive is None else defensive, "defensive", "the prior's weight in (0, 1)"
     )
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"defensive must be in (0, 1), e.g. 0.1; got {alpha!r}")
-    size = _positive_integer(1_000 if fit_size is None else fit_size, "fit_size")
+    size = positive_integer(1_000 if fit_size is None else fit_size, "fit_size")
     if size < 2:
         raise ValueError(f"fit_size must be at least 2 (draws per level), got {size}")
-    runs = _positive_integer(20_000 if simulations is None else simulations, "simulations")
+    runs = positive_integer(20_000 if simulations is None else simulations, "simulations")
     if runs < 2 * size:
         raise ValueError(
             f"simulations={runs} leaves no room for the estimate after a fitting level of "
@@ -252,44 +250,8 @@ def _importance(
         simulations=runs,
         fit_size=size,
         p0=level,
-        max_levels=_positive_integer(10 if max_levels is None else max_levels, "max_levels"),
-        components=_positive_integer(4 if components is None else components, "components"),
+        max_levels=positive_integer(10 if max_levels is None else max_levels, "max_levels"),
+        components=positive_integer(4 if components is None else components, "components"),
         defensive=alpha,
         **checked,
     )
-
-
-def _finite_number(value: Any, name: str, meaning: str) -> float:
-    """`value` as a finite float, or a ValueError naming `name` and what it means."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise ValueError(f"{name} must be a finite number ({meaning}), got {value!r}")
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number ({meaning}), got {value!r}")
-    return float(value)
-
-
-def _positive_integer(value: Any, name: str) -> int:
-    """`value` as a positive int, or a ValueError naming `name`."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def _check_design(problem: DesignProblem, design: Design) -> None:
-    """A design of `problem`'s shape, finite and inside its bounds, or a ValueError."""
-    flat = np.asarray(problem.flatten(problem.unflatten(problem.flatten(design))), np.float64)
-    names = problem.entry_names
-    bad = np.flatnonzero(~np.isfinite(flat))
-    if bad.size:
-        raise ValueError(
-            f"the design has non-finite entries at {', '.join(names[i] for i in bad[:12])}; "
-            "pass a finite design"
-        )
-    lower, upper = problem.flat_bounds()
-    outside = np.flatnonzero((flat < lower) | (flat > upper))
-    if outside.size:
-        raise ValueError(
-            "the design is outside its bounds at "
-            + bound_rows(names, outside, {"value": flat, "lower": lower, "upper": upper})
-            + "; pass a design inside them"
-        )

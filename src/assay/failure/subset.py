@@ -42,6 +42,7 @@ import numpy as np
 import scipy.stats
 
 from assay._types import Design, Key
+from assay.failure._checks import check_finite
 from assay.failure.result import FailureProbability
 from assay.failure.standard_normal import standard_normal_space
 from assay.problem import DesignProblem
@@ -107,13 +108,7 @@ def subset_simulation(
     first_level, next_level = _compiled_levels(problem, metric, seeds, steps, adapt)
 
     u, values = (np.asarray(x) for x in first_level(design, jax.random.fold_in(key, 0)))
-    bad = np.flatnonzero(~np.isfinite(values))
-    if bad.size:
-        raise ValueError(
-            f"metric {metric!r} is not finite at draw {bad[0]} of the first level (drawn "
-            "from jax.random.fold_in(key, 0)); a failure must be decidable: make the metric "
-            "finite on every draw"
-        )
+    check_finite(values, metric, "the first level (drawn from jax.random.fold_in(key, 0))")
     values = values[:, None]  # (chains, states): the first level's N independent draws
     levels: list[float] = []
     conditional: list[float] = []
