@@ -776,3 +776,42 @@ def test_the_batteries_the_command_offers_are_the_librarys():
     from assay.cli import BATTERY_NAMES
 
     assert tuple(BATTERIES) == BATTERY_NAMES
+    from assay.cli import FAILURE_METHODS
+    from assay.failure import METHODS
+
+    assert FAILURE_METHODS == METHODS
+
+
+def test_failure_probability_of_a_run_design(capsys, tmp_path):
+    import math
+
+    import jax
+
+    import assay
+    from assay._keys import failure_key
+    from assay.cases import toy
+
+    status, _, _ = run(capsys, "--quiet", "optimize", "toy", "--out", str(tmp_path))
+    assert status == 0
+    argv = ["failure-probability", "toy", "--design", str(tmp_path / "design.json")]
+    argv += ["--metric", "peak", "--threshold", "1.4", "--simulations", "4000"]
+    status, printed, _ = run(capsys, *argv, "--json")
+    assert status == 0
+    record = json.loads(printed)
+    # The command counts on the design of the run, with the key of its seed.
+    problem = toy.problem()
+    design = json.loads((tmp_path / "design.json").read_text())["flat"]
+    direct = assay.failure_probability(
+        problem,
+        jax.numpy.asarray(design),
+        key=failure_key(0),
+        metric="peak",
+        threshold=1.4,
+        simulations=4000,
+    )
+    assert record == json.loads(json.dumps(direct.to_dict()))
+    assert record["exact"] and math.isclose(record["estimate"], record["failures"] / 4000)
+    status, printed, _ = run(capsys, *argv)
+    assert status == 0 and "P(peak > 1.4) = " in printed and "95% exact interval" in printed
+    status, _, err = run(capsys, *argv, "--method", "subset", "--confidence", "1.5")
+    assert status == 2 and "confidence must be in (0, 1)" in err

@@ -38,6 +38,7 @@ __all__ = [
     "command_cases",
     "command_certify",
     "command_coverage",
+    "command_failure_probability",
     "command_fit_gev",
     "command_new",
     "command_optimize",
@@ -275,6 +276,44 @@ def command_certify(args: argparse.Namespace) -> int:
 def command_sensitivity(args: argparse.Namespace) -> int:
     """`assay sensitivity`: bound the sensitivity to exogenous names (Algorithm 2)."""
     return _certify_common(args, "sensitivity")
+
+
+def command_failure_probability(args: argparse.Namespace) -> int:
+    """`assay failure-probability`: how likely one run of a design is to fail, with an
+    interval."""
+    import json
+
+    from assay._keys import failure_key
+    from assay.failure import failure_probability
+    from assay.run_settings import check_settings
+    from assay.runs import read_design
+
+    problem = problem_of(args)
+    check_settings(problem, metric=args.metric)
+    design = problem.design
+    if args.design:
+        design = read_design(args.design, problem, allow_code_change=args.allow_code_change).design
+    result = failure_probability(
+        problem,
+        design,
+        key=failure_key(args.seed),
+        metric=args.metric,
+        threshold=args.threshold,
+        method=args.method,
+        simulations=args.simulations,
+        confidence=args.confidence,
+    )
+    if args.json:
+        print(json.dumps(result.to_dict()))
+        return 0
+    kind = "exact" if result.exact else "approximate"
+    print(
+        f"P({args.metric} > {args.threshold:g}) = {result.estimate:.3g}, "
+        f"{args.confidence:.0%} {kind} interval [{result.lower:.3g}, {result.upper:.3g}] "
+        f"({args.method}, {result.simulations:,} runs, effective sample size "
+        f"{result.effective_sample_size:.3g})"
+    )
+    return 0
 
 
 def command_fit_gev(args: argparse.Namespace) -> int:

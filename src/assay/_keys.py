@@ -14,15 +14,18 @@ certificates' draws.
 `assay run`, `assay optimize`, `assay sweep` and `assay ablate` optimize with the same key for
 the same seed, so their optimizations of one problem start from the same sample set.
 
-`assay coverage` studies synthetic parents, not a run: parent `i` of seed `s` draws from
-`fold_in(key(s), i)` (`coverage_key`), as it always has, so stored studies and published
-coverage figures stay reproducible. Parent `i`'s key is then a run's stage `i` key for the same
-seed; a study draws synthetic maxima and is never combined with a run.
+`assay failure-probability --seed s` draws from `failure_key(s)`, apart from every stage of a
+run.
+
+`assay coverage` studies synthetic parents, not a run: parent `i` of `PARENTS` with seed `s`
+draws from `fold_in(key(s), i)` (`coverage_key`). Parent `i`'s key is then a run's stage `i`
+key for the same seed; a study draws synthetic maxima and is never combined with a run.
 
 Example:
     >>> stages = [optimization_key, certification_key, screening_key, sensitivity_key, fit_key]
-    >>> len({key_words(stage(0)) for stage in [*stages, figures_key, battery_key]})  # all apart
-    7
+    >>> others = [figures_key, battery_key, failure_key]
+    >>> len({key_words(stage(0)) for stage in [*stages, *others]})  # all apart
+    8
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from typing import Any
 import jax
 import numpy as np
 
-OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY, SCREEN = 0, 1, 2, 3, 4, 5, 6
+OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY, SCREEN, FAILURE = 0, 1, 2, 3, 4, 5, 6, 7
 """The stage constants folded into a seed's key."""
 
 SEED_LIMIT = 2**63
@@ -148,6 +151,16 @@ def battery_key(seed: int) -> jax.Array:
         ()
     """
     return _stage(seed, BATTERY)
+
+
+def failure_key(seed: int) -> jax.Array:
+    """The key of `assay failure-probability` with seed `seed`.
+
+    Example:
+        >>> key_words(failure_key(0)) != key_words(certification_key(0))
+        True
+    """
+    return _stage(seed, FAILURE)
 
 
 def key_words(key: jax.Array) -> tuple[int, ...]:

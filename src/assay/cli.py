@@ -24,6 +24,7 @@ from assay._cli_commands import (
     command_cases,
     command_certify,
     command_coverage,
+    command_failure_probability,
     command_fit_gev,
     command_new,
     command_optimize,
@@ -34,7 +35,15 @@ from assay._cli_commands import (
 )
 from assay._cli_output import battery_table, table
 
-__all__ = ["BATTERY_NAMES", "UsageError", "battery_table", "build_parser", "main", "table"]
+__all__ = [
+    "BATTERY_NAMES",
+    "FAILURE_METHODS",
+    "UsageError",
+    "battery_table",
+    "build_parser",
+    "main",
+    "table",
+]
 
 _NO_LIBRARY_REDUCTIONS = "--xla_cpu_experimental_ynn_fusion_type="
 """Keep XLA:CPU from handing small reductions to YNNPACK (jaxlib 0.10): under `vmap` each
@@ -76,6 +85,9 @@ def _configure_logging(quiet: bool) -> None:
 BATTERY_NAMES = ("quick", "full", "pot")
 """The names of `assay.certify.coverage.BATTERIES` (kept here so that the parser does not
 import the statistics; a test checks that they agree)."""
+
+FAILURE_METHODS = ("mc", "is", "subset")
+"""The methods of `assay.failure_probability`, kept here as `BATTERY_NAMES` is."""
 
 
 # --- the parser ----------------------------------------------------------------------------------
@@ -283,6 +295,39 @@ def build_parser() -> argparse.ArgumentParser:
             )
         _add_executor_options(sub)
         sub.set_defaults(handler=handler)
+
+    failure = commands.add_parser(
+        "failure-probability", help="how likely a run is to fail, with an interval"
+    )
+    _add_case(failure)
+    failure.add_argument("--design", help="design.json from a run (default: the initial design)")
+    failure.add_argument(
+        "--allow-code-change",
+        action="store_true",
+        help="read --design although the problem's code changed since the file was written",
+    )
+    failure.add_argument("--metric", default="cost", help="the metric a failure exceeds (cost)")
+    failure.add_argument(
+        "--threshold", type=float, required=True, help="a failure is a run above this"
+    )
+    failure.add_argument(
+        "--method",
+        choices=FAILURE_METHODS,
+        default="mc",
+        help="mc: crude Monte Carlo, exact interval; subset: subset simulation; is: importance "
+        "sampling (docs/failure.md)",
+    )
+    failure.add_argument(
+        "--simulations",
+        type=int,
+        help="mc and is: the runs (100,000 and 20,000); subset: the samples per level (1,000)",
+    )
+    failure.add_argument(
+        "--confidence", type=float, default=0.95, help="the interval's confidence (0.95)"
+    )
+    failure.add_argument("--seed", type=int, default=0, help="the key's seed (0)")
+    failure.add_argument("--json", action="store_true", help="print one JSON object")
+    failure.set_defaults(handler=command_failure_probability)
 
     fit = commands.add_parser("fit-gev", help="fit a GEV to a column of maxima in a CSV file")
     fit.add_argument("file", help="a CSV file with a header row")
