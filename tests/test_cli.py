@@ -776,10 +776,11 @@ def test_the_batteries_the_command_offers_are_the_librarys():
     from assay.cli import BATTERY_NAMES
 
     assert tuple(BATTERIES) == BATTERY_NAMES
-    from assay.cli import FAILURE_METHODS
+    from assay.cli import FAILURE_METHODS, FALSIFY_METHODS
     from assay.failure import METHODS
+    from assay.failure.falsify import METHODS as SEARCHES
 
-    assert FAILURE_METHODS == METHODS
+    assert FAILURE_METHODS == METHODS and FALSIFY_METHODS == SEARCHES
 
 
 def test_failure_probability_of_a_run_design(capsys, tmp_path):
@@ -815,3 +816,23 @@ def test_failure_probability_of_a_run_design(capsys, tmp_path):
     assert status == 0 and "P(peak > 1.4) = " in printed and "95% exact interval" in printed
     status, _, err = run(capsys, *argv, "--method", "subset", "--confidence", "1.5")
     assert status == 2 and "confidence must be in (0, 1)" in err
+
+
+def test_falsify_writes_the_failing_draws_and_their_modes(capsys, tmp_path):
+    import numpy as np
+
+    out = tmp_path / "search"
+    argv = ["falsify", "toy", "--metric", "peak", "--threshold", "1.4", "--chains", "8"]
+    status, printed, _ = run(capsys, *argv, "--steps", "64", "--out", str(out))
+    assert status == 0 and "modes" in printed and f"wrote {out}/" in printed
+    modes = json.loads((out / "failure_modes.json").read_text())
+    with np.load(out / "failing_draws.npz") as draws:
+        values, labels = draws["values"], draws["labels"]
+        names = sorted(name for name in draws.files if name.startswith("exogenous."))
+        rows = {draws[name].shape[0] for name in names}
+    assert modes["failures"] == len(values) > 0 and rows == {len(values)}
+    assert names == ["exogenous.initial_state", "exogenous.noise"]
+    assert np.all(values > 1.4) and set(labels.tolist()) == set(range(len(modes["modes"])))
+    assert "exogenous" not in modes and modes["method"] == "mala"
+    status, _, err = run(capsys, *argv, "--steps", "0", "--out", str(out))
+    assert status == 2 and "steps" in err

@@ -39,6 +39,7 @@ __all__ = [
     "command_certify",
     "command_coverage",
     "command_failure_probability",
+    "command_falsify",
     "command_fit_gev",
     "command_new",
     "command_optimize",
@@ -278,6 +279,21 @@ def command_sensitivity(args: argparse.Namespace) -> int:
     return _certify_common(args, "sensitivity")
 
 
+def _failure_design(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The problem and the design that `assay failure-probability` and `assay falsify` study:
+    `--design`'s, else the case's initial one."""
+    from assay.run_settings import check_settings
+    from assay.runs import read_design
+
+    problem = problem_of(args)
+    check_settings(problem, metric=args.metric)
+    if not args.design:
+        return problem, problem.design
+    return problem, read_design(
+        args.design, problem, allow_code_change=args.allow_code_change
+    ).design
+
+
 def command_failure_probability(args: argparse.Namespace) -> int:
     """`assay failure-probability`: how likely one run of a design is to fail, with an
     interval."""
@@ -285,14 +301,8 @@ def command_failure_probability(args: argparse.Namespace) -> int:
 
     from assay._keys import failure_key
     from assay.failure import failure_probability
-    from assay.run_settings import check_settings
-    from assay.runs import read_design
 
-    problem = problem_of(args)
-    check_settings(problem, metric=args.metric)
-    design = problem.design
-    if args.design:
-        design = read_design(args.design, problem, allow_code_change=args.allow_code_change).design
+    problem, design = _failure_design(args)
     result = failure_probability(
         problem,
         design,
@@ -313,6 +323,50 @@ def command_failure_probability(args: argparse.Namespace) -> int:
         f"({args.method}, {result.simulations:,} runs, effective sample size "
         f"{result.effective_sample_size:.3g})"
     )
+    return 0
+
+
+FAILING_DRAWS = ("values", "log_prior", "labels")
+"""The per-draw arrays of `FailureModes` that `assay falsify` writes to failing_draws.npz
+beside each exogenous name (as `exogenous.NAME`), and leaves out of failure_modes.json."""
+
+
+def command_falsify(args: argparse.Namespace) -> int:
+    """`assay falsify`: failures of a design that are likely under the prior, by mode."""
+    from assay._io import atomic_write_json, atomic_write_npz
+    from assay._keys import failure_key
+    from assay.failure import falsify
+    from assay.run_settings import check_output
+
+    problem, design = _failure_design(args)
+    out = check_output(args.out)
+    found = falsify(
+        problem,
+        design,
+        key=failure_key(args.seed),
+        metric=args.metric,
+        threshold=args.threshold,
+        method=args.method,
+        chains=args.chains,
+        steps=args.steps,
+    )
+    record = found.to_dict()
+    arrays = {f"exogenous.{name}": value for name, value in found.exogenous.items()}
+    arrays.update({name: getattr(found, name) for name in FAILING_DRAWS})
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_npz(out / "failing_draws.npz", **arrays)
+    summary = {k: v for k, v in record.items() if k not in ("exogenous", *FAILING_DRAWS)}
+    atomic_write_json(out / "failure_modes.json", summary)
+    rate = 1000.0 * found.failures / found.simulations
+    print(
+        f"{found.failures} failures of {args.metric} > {args.threshold:g} in "
+        f"{found.simulations:,} runs ({rate:.1f} per 1,000, {args.method}), "
+        f"{len(found.modes)} modes"
+    )
+    rows = [(i, mode.size, mode.mass, mode.value) for i, mode in enumerate(found.modes[:8])]
+    if rows:
+        print(table(rows, ("mode", "failures", "prior mass", args.metric)))
+    print(f"wrote {out}/")
     return 0
 
 

@@ -25,6 +25,7 @@ from assay._cli_commands import (
     command_certify,
     command_coverage,
     command_failure_probability,
+    command_falsify,
     command_fit_gev,
     command_new,
     command_optimize,
@@ -89,6 +90,9 @@ import the statistics; a test checks that they agree)."""
 FAILURE_METHODS = ("mc", "is", "subset")
 """The methods of `assay.failure_probability`, kept here as `BATTERY_NAMES` is."""
 
+FALSIFY_METHODS = ("mala", "hmc", "rmh", "random")
+"""The methods of `assay.falsify`, kept here as `BATTERY_NAMES` is."""
+
 
 # --- the parser ----------------------------------------------------------------------------------
 
@@ -114,6 +118,22 @@ def _add_case(parser: argparse.ArgumentParser) -> None:
         "case", help="a built-in case (see `assay cases`) or path/to/file.py:factory"
     )
     _add_problem_options(parser)
+
+
+def _add_failure_options(parser: argparse.ArgumentParser) -> None:
+    """What `assay failure-probability` and `assay falsify` share: the design and the failure."""
+    _add_case(parser)
+    parser.add_argument("--design", help="design.json from a run (default: the initial design)")
+    parser.add_argument(
+        "--allow-code-change",
+        action="store_true",
+        help="read --design although the problem's code changed since the file was written",
+    )
+    parser.add_argument("--metric", default="cost", help="the metric a failure exceeds (cost)")
+    parser.add_argument(
+        "--threshold", type=float, required=True, help="a failure is a run above this"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the key's seed (0)")
 
 
 def _add_problem_options(parser: argparse.ArgumentParser) -> None:
@@ -299,17 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     failure = commands.add_parser(
         "failure-probability", help="how likely a run is to fail, with an interval"
     )
-    _add_case(failure)
-    failure.add_argument("--design", help="design.json from a run (default: the initial design)")
-    failure.add_argument(
-        "--allow-code-change",
-        action="store_true",
-        help="read --design although the problem's code changed since the file was written",
-    )
-    failure.add_argument("--metric", default="cost", help="the metric a failure exceeds (cost)")
-    failure.add_argument(
-        "--threshold", type=float, required=True, help="a failure is a run above this"
-    )
+    _add_failure_options(failure)
     failure.add_argument(
         "--method",
         choices=FAILURE_METHODS,
@@ -325,9 +335,27 @@ def build_parser() -> argparse.ArgumentParser:
     failure.add_argument(
         "--confidence", type=float, default=0.95, help="the interval's confidence (0.95)"
     )
-    failure.add_argument("--seed", type=int, default=0, help="the key's seed (0)")
     failure.add_argument("--json", action="store_true", help="print one JSON object")
     failure.set_defaults(handler=command_failure_probability)
+
+    search = commands.add_parser(
+        "falsify", help="search the exogenous parameters for likely failures"
+    )
+    _add_failure_options(search)
+    search.add_argument(
+        "--method",
+        choices=FALSIFY_METHODS,
+        default="mala",
+        help="mala or hmc: gradient chains; rmh: random-walk chains; random: prior draws",
+    )
+    search.add_argument("--chains", type=int, default=32, help="Markov chains (32)")
+    search.add_argument("--steps", type=int, default=400, help="steps of each chain (400)")
+    search.add_argument(
+        "--out",
+        required=True,
+        help="folder for failure_modes.json and failing_draws.npz",
+    )
+    search.set_defaults(handler=command_falsify)
 
     fit = commands.add_parser("fit-gev", help="fit a GEV to a column of maxima in a CSV file")
     fit.add_argument("file", help="a CSV file with a header row")
