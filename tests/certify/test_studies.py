@@ -2,7 +2,7 @@
 
 The studies themselves are stood in for (their numbers are `test_coverage.py`'s), so these
 tests see only what the store does: which keys each parent or cell gets, what is saved after
-each, what a second call reads back and what it computes again.
+each, what a second call reads back, and that a store of other settings is refused.
 """
 
 import json
@@ -27,7 +27,7 @@ def rule(name):
 
 @pytest.fixture
 def studied(monkeypatch):
-    """Stands in for `coverage_study`: records (parent, key data); the parent "stop"
+    """Stands in for `coverage_study`: records (parent, key data); the parent "pareto"
     interrupts."""
     calls = []
 
@@ -35,11 +35,11 @@ def studied(monkeypatch):
               executor):  # fmt: skip
         data = np.asarray(jax.random.key_data(key)).tolist()
         calls.append((parent, data))
-        if parent == "stop":
+        if parent == "pareto":
             raise Stopped
         return CoverageResult(
             parent, block_size, blocks, repetitions, content, confidence, method, 1.0,
-            {"order": rule("order")},
+            {name: rule(name) for name in coverage.STUDY_RULES},
         )  # fmt: skip
 
     monkeypatch.setattr(coverage, "coverage_study", study)
@@ -53,40 +53,47 @@ def key_data(key):
     return np.asarray(jax.random.key_data(key)).tolist()
 
 
-def test_each_parent_has_the_key_of_its_place_and_is_saved(tmp_path, studied):
+def test_each_parent_has_the_key_of_its_place_in_the_parents_and_is_saved(tmp_path, studied):
     store = tmp_path / "coverage.json"
     results = coverage_studies(["gev0", "normal"], seed=3, store=store, **SETTINGS)
+    places = {name: i for i, name in enumerate(coverage.PARENTS)}
     assert studied == [
-        ("gev0", key_data(_keys.coverage_key(3, 0))),
-        ("normal", key_data(_keys.coverage_key(3, 1))),
+        ("gev0", key_data(_keys.coverage_key(3, places["gev0"]))),
+        ("normal", key_data(_keys.coverage_key(3, places["normal"]))),
     ]
     assert list(results) == ["gev0", "normal"]
-    assert results["normal"]["seed"] == 3 and results["normal"]["key_index"] == 1
+    assert results["normal"]["seed"] == 3 and results["normal"]["key_index"] == places["normal"]
     assert json.loads(store.read_text()) == results
     assert coverage_studies(["gev0", "normal"], seed=3, **SETTINGS) == results  # no store
 
 
-def test_a_second_call_reads_back_what_matches_and_studies_the_rest(tmp_path, studied):
+def test_a_second_call_reads_back_what_matches_and_refuses_other_settings(tmp_path, studied):
     store = tmp_path / "coverage.json"
     first = coverage_studies(["gev0", "normal"], seed=3, store=store, **SETTINGS)
     studied.clear()
     again = coverage_studies(["gev0", "normal"], seed=3, store=store, **SETTINGS)
     assert studied == [] and again == first
-    # another place: another key, so studied again; the store keeps the parent not asked for
-    again = coverage_studies(["normal"], seed=3, store=store, **SETTINGS)
-    assert [parent for parent, _ in studied] == ["normal"]
-    assert again["normal"]["key_index"] == 0
-    assert sorted(json.loads(store.read_text())) == ["gev0", "normal"]
-    # another setting
+    # a parent asked for alone has its key still: read back, and the store keeps the other
+    alone = coverage_studies(["normal"], seed=3, store=store, **SETTINGS)
+    assert studied == [] and alone == {"normal": first["normal"]}
+    # a new parent is studied and added
+    coverage_studies(["gev0.2", "normal"], seed=3, store=store, **SETTINGS)
+    assert [parent for parent, _ in studied] == ["gev0.2"]
+    saved = store.read_text()
+    assert sorted(json.loads(saved)) == ["gev0", "gev0.2", "normal"]
+    # another setting: refused before any study, the store as it was
     studied.clear()
-    coverage_studies(["gev0"], seed=3, store=store, **{**SETTINGS, "blocks": 40})
-    assert [parent for parent, _ in studied] == ["gev0"]
+    with pytest.raises(ValueError, match=r"'gev0' studied with blocks 30 \(not 40\); delete"):
+        coverage_studies(["gev0"], seed=3, store=store, **{**SETTINGS, "blocks": 40})
+    assert studied == [] and store.read_text() == saved
+    with pytest.raises(ValueError, match="unknown parents \\['cauchy'\\]"):
+        coverage_studies(["cauchy"], seed=3, store=store, **SETTINGS)
 
 
 def test_an_interrupted_study_keeps_the_parents_it_finished(tmp_path, studied):
     store = tmp_path / "coverage.json"
     with pytest.raises(KeyboardInterrupt):
-        coverage_studies(["gev0", "stop", "normal"], seed=0, store=store, **SETTINGS)
+        coverage_studies(["gev0", "pareto", "normal"], seed=0, store=store, **SETTINGS)
     assert list(json.loads(store.read_text())) == ["gev0"]
 
 
