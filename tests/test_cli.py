@@ -571,7 +571,14 @@ def test_every_command_says_the_same_about_the_metric():
         for action in command._actions
         if "--metric" in action.option_strings
     }
-    assert sorted(helps) == ["ablate", "certify", "run", "sensitivity"]
+    assert sorted(helps) == [
+        "ablate",
+        "certify",
+        "failure-probability",
+        "falsify",
+        "run",
+        "sensitivity",
+    ]
     assert len(set(helps.values())) == 1 and "certify_metric, else cost" in helps["run"]
 
 
@@ -790,7 +797,7 @@ def test_failure_probability_of_a_run_design(capsys, tmp_path):
 
     import assay
     from assay._keys import failure_key
-    from assay.cases import toy
+    from assay.cases import certified_metric, toy
 
     status, _, _ = run(capsys, "--quiet", "optimize", "toy", "--out", str(tmp_path))
     assert status == 0
@@ -816,6 +823,9 @@ def test_failure_probability_of_a_run_design(capsys, tmp_path):
     assert status == 0 and "P(peak > 1.4) = " in printed and "95% exact interval" in printed
     status, _, err = run(capsys, *argv, "--method", "subset", "--confidence", "1.5")
     assert status == 2 and "confidence must be in (0, 1)" in err
+    # Without --metric, the metric the case certifies, as in assay certify.
+    status, printed, _ = run(capsys, *argv[:4], *argv[6:])
+    assert status == 0 and f"P({certified_metric('toy')} > 1.4) = " in printed
 
 
 def test_falsify_writes_the_failing_draws_and_their_modes(capsys, tmp_path):

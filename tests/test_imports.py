@@ -10,6 +10,9 @@ is resolved the same way. The test fails naming each cycle, module by module.
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -218,3 +221,20 @@ def test_relative_imports_resolve_to_modules(tmp_path, source, expected):
     (root / PACKAGE / "sub" / "a.py").write_text(source)
     modules = set(module_files(root))
     assert imports_of("assay.sub.a", root / PACKAGE / "sub" / "a.py", modules) == expected
+
+
+def test_import_assay_leaves_jax_backend_unstarted():
+    # The command sets XLA_FLAGS (one host device per core, fusion flags) after importing
+    # assay; JAX reads them when its backend starts, so no import may start it (BlackJAX's
+    # import did, and the command silently ran on one device).
+    code = (
+        "import os, assay, assay.failure, assay.cli\n"
+        "os.environ['XLA_FLAGS'] = '--xla_force_host_platform_device_count=3'\n"
+        "import jax\n"
+        "print(len(jax.devices()))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    completed = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert completed.stdout.strip() == "3"

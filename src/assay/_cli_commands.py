@@ -279,19 +279,21 @@ def command_sensitivity(args: argparse.Namespace) -> int:
     return _certify_common(args, "sensitivity")
 
 
-def _failure_design(args: argparse.Namespace) -> tuple[Any, Any]:
-    """The problem and the design that `assay failure-probability` and `assay falsify` study:
-    `--design`'s, else the case's initial one."""
+def _failure_design(args: argparse.Namespace) -> tuple[Any, Any, str]:
+    """The problem, the design and the metric that `assay failure-probability` and `assay
+    falsify` study: `--design`'s design, else the case's initial one; `--metric`, else the
+    metric the case certifies (`assay.cases.certified_metric`)."""
+    from assay.cases import certified_metric
     from assay.run_settings import check_settings
     from assay.runs import read_design
 
     problem = problem_of(args)
     check_settings(problem, metric=args.metric)
-    if not args.design:
-        return problem, problem.design
-    return problem, read_design(
-        args.design, problem, allow_code_change=args.allow_code_change
-    ).design
+    metric = certified_metric(args.case, args.metric, problem)
+    design = problem.design
+    if args.design:
+        design = read_design(args.design, problem, allow_code_change=args.allow_code_change).design
+    return problem, design, metric
 
 
 def command_failure_probability(args: argparse.Namespace) -> int:
@@ -302,12 +304,12 @@ def command_failure_probability(args: argparse.Namespace) -> int:
     from assay._keys import failure_key
     from assay.failure import failure_probability
 
-    problem, design = _failure_design(args)
+    problem, design, metric = _failure_design(args)
     result = failure_probability(
         problem,
         design,
         key=failure_key(args.seed),
-        metric=args.metric,
+        metric=metric,
         threshold=args.threshold,
         method=args.method,
         simulations=args.simulations,
@@ -318,7 +320,7 @@ def command_failure_probability(args: argparse.Namespace) -> int:
         return 0
     kind = "exact" if result.exact else "approximate"
     print(
-        f"P({args.metric} > {args.threshold:g}) = {result.estimate:.3g}, "
+        f"P({metric} > {args.threshold:g}) = {result.estimate:.3g}, "
         f"{args.confidence:.0%} {kind} interval [{result.lower:.3g}, {result.upper:.3g}] "
         f"({args.method}, {result.simulations:,} runs, effective sample size "
         f"{result.effective_sample_size:.3g})"
@@ -338,13 +340,13 @@ def command_falsify(args: argparse.Namespace) -> int:
     from assay.failure import falsify
     from assay.run_settings import check_output
 
-    problem, design = _failure_design(args)
+    problem, design, metric = _failure_design(args)
     out = check_output(args.out)
     found = falsify(
         problem,
         design,
         key=failure_key(args.seed),
-        metric=args.metric,
+        metric=metric,
         threshold=args.threshold,
         method=args.method,
         chains=args.chains,
@@ -359,13 +361,13 @@ def command_falsify(args: argparse.Namespace) -> int:
     atomic_write_json(out / "failure_modes.json", summary)
     rate = 1000.0 * found.failures / found.simulations
     print(
-        f"{found.failures} failures of {args.metric} > {args.threshold:g} in "
+        f"{found.failures} failures of {metric} > {args.threshold:g} in "
         f"{found.simulations:,} runs ({rate:.1f} per 1,000, {args.method}), "
         f"{len(found.modes)} modes"
     )
     rows = [(i, mode.size, mode.mass, mode.value) for i, mode in enumerate(found.modes[:8])]
     if rows:
-        print(table(rows, ("mode", "failures", "prior mass", args.metric)))
+        print(table(rows, ("mode", "failures", "prior mass", metric)))
     print(f"wrote {out}/")
     return 0
 

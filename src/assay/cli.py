@@ -129,7 +129,7 @@ def _add_failure_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="read --design although the problem's code changed since the file was written",
     )
-    parser.add_argument("--metric", default="cost", help="the metric a failure exceeds (cost)")
+    parser.add_argument("--metric", help=_METRIC_HELP)
     parser.add_argument(
         "--threshold", type=float, required=True, help="a failure is a run above this"
     )
@@ -208,8 +208,8 @@ def _add_sampling_options(parser: argparse.ArgumentParser) -> None:
 
 
 _METRIC_HELP = (
-    "the metric to certify, also the one whose slopes a sensitivity bounds (default: the case's "
-    "certify_metric, else cost)"
+    "the metric to certify, also the one whose slopes a sensitivity bounds and whose failures "
+    "are counted and searched for (default: the case's certify_metric, else cost)"
 )
 """One help text for `--metric` in every command: the rule of `assay.cases.certified_metric`."""
 _SPEC_HELP = (

@@ -10,7 +10,6 @@ import functools
 from collections.abc import Callable
 from typing import Any
 
-import blackjax
 import jax
 import jax.numpy as jnp
 
@@ -95,6 +94,10 @@ def compiled_chains(
 ) -> Callable:
     """The vmapped chains of one method, tempering then quench, compiled once per problem,
     metric, method and shape (kept for the last few)."""
+    # BlackJAX is imported here, not with assay: importing it starts JAX's backend, after
+    # which XLA_FLAGS (the command's host devices and fusion flags) are ignored.
+    import blackjax
+
     space = unconstrained_space(problem, method)
     value = _value_function(problem, metric, space)
     wanted = TARGET_ACCEPTANCE[method]

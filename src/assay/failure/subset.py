@@ -35,7 +35,6 @@ import functools
 import math
 from typing import Any
 
-import blackjax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -230,6 +229,10 @@ def _compiled_levels(
     """The first level's draws and a later level's chains, each compiled once for a problem,
     a metric, a level's shape and whether λ adapts (kept for the last few, so a second
     threshold or key does not compile again)."""
+    # BlackJAX is imported here, not with assay: importing it starts JAX's backend, after
+    # which XLA_FLAGS (the command's host devices and fusion flags) are ignored.
+    import blackjax
+
     space = standard_normal_space(problem, "subset")
     function = problem.metric(metric)
     size = seeds * steps
