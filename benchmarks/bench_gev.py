@@ -6,7 +6,8 @@ import jax
 import numpy as np
 
 from assay.certify.coverage import coverage_study
-from assay.certify.gev import fit_gev, gev_sample
+from assay.certify.gev import fit_gev
+from assay.certify.gev_distribution import gev_sample
 
 
 def _maxima(seed: int) -> np.ndarray:

@@ -279,10 +279,12 @@ def command_sensitivity(args: argparse.Namespace) -> int:
     return _certify_common(args, "sensitivity")
 
 
-def _failure_design(args: argparse.Namespace) -> tuple[Any, Any, str]:
-    """The problem, the design and the metric that `assay failure-probability` and `assay
-    falsify` study: `--design`'s design, else the case's initial one; `--metric`, else the
-    metric the case certifies (`assay.cases.certified_metric`)."""
+def _failure_question(args: argparse.Namespace) -> tuple[Any, Any, dict[str, Any]]:
+    """The problem, the design and the failure that `assay failure-probability` and `assay
+    falsify` study: `--design`'s design, else the case's initial one; the key of `--seed`, the
+    metric of `--metric`, else the metric the case certifies (`assay.cases.certified_metric`),
+    `--threshold` and `--method`, as keyword arguments of `failure_probability` and `falsify`."""
+    from assay._keys import failure_key
     from assay.cases import certified_metric
     from assay.run_settings import check_settings
     from assay.runs import read_design
@@ -293,7 +295,13 @@ def _failure_design(args: argparse.Namespace) -> tuple[Any, Any, str]:
     design = problem.design
     if args.design:
         design = read_design(args.design, problem, allow_code_change=args.allow_code_change).design
-    return problem, design, metric
+    failure = {
+        "key": failure_key(args.seed),
+        "metric": metric,
+        "threshold": args.threshold,
+        "method": args.method,
+    }
+    return problem, design, failure
 
 
 def command_failure_probability(args: argparse.Namespace) -> int:
@@ -301,26 +309,18 @@ def command_failure_probability(args: argparse.Namespace) -> int:
     interval."""
     import json
 
-    from assay._keys import failure_key
     from assay.failure import failure_probability
 
-    problem, design, metric = _failure_design(args)
+    problem, design, failure = _failure_question(args)
     result = failure_probability(
-        problem,
-        design,
-        key=failure_key(args.seed),
-        metric=metric,
-        threshold=args.threshold,
-        method=args.method,
-        simulations=args.simulations,
-        confidence=args.confidence,
+        problem, design, **failure, simulations=args.simulations, confidence=args.confidence
     )
     if args.json:
         print(json.dumps(result.to_dict()))
         return 0
     kind = "exact" if result.exact else "approximate"
     print(
-        f"P({metric} > {args.threshold:g}) = {result.estimate:.3g}, "
+        f"P({result.metric} > {args.threshold:g}) = {result.estimate:.3g}, "
         f"{args.confidence:.0%} {kind} interval [{result.lower:.3g}, {result.upper:.3g}] "
         f"({args.method}, {result.simulations:,} runs, effective sample size "
         f"{result.effective_sample_size:.3g})"
@@ -336,22 +336,13 @@ beside each exogenous name (as `exogenous.NAME`), and leaves out of failure_mode
 def command_falsify(args: argparse.Namespace) -> int:
     """`assay falsify`: failures of a design that are likely under the prior, by mode."""
     from assay._io import atomic_write_json, atomic_write_npz
-    from assay._keys import failure_key
     from assay.failure import falsify
     from assay.run_settings import check_output
 
-    problem, design, metric = _failure_design(args)
+    problem, design, failure = _failure_question(args)
     out = check_output(args.out)
-    found = falsify(
-        problem,
-        design,
-        key=failure_key(args.seed),
-        metric=metric,
-        threshold=args.threshold,
-        method=args.method,
-        chains=args.chains,
-        steps=args.steps,
-    )
+    found = falsify(problem, design, **failure, chains=args.chains, steps=args.steps)
+    metric = failure["metric"]
     record = found.to_dict()
     arrays = {f"exogenous.{name}": value for name, value in found.exogenous.items()}
     arrays.update({name: getattr(found, name) for name in FAILING_DRAWS})
@@ -361,7 +352,7 @@ def command_falsify(args: argparse.Namespace) -> int:
     atomic_write_json(out / "failure_modes.json", summary)
     rate = 1000.0 * found.failures / found.simulations
     print(
-        f"{found.failures} failures of {metric} > {args.threshold:g} in "
+        f"{found.failures} failures of {failure['metric']} > {args.threshold:g} in "
         f"{found.simulations:,} runs ({rate:.1f} per 1,000, {args.method}), "
         f"{len(found.modes)} modes"
     )

@@ -120,8 +120,12 @@ def _add_case(parser: argparse.ArgumentParser) -> None:
     _add_problem_options(parser)
 
 
-def _add_failure_options(parser: argparse.ArgumentParser) -> None:
-    """What `assay failure-probability` and `assay falsify` share: the design and the failure."""
+def _add_failure_command(
+    commands: Any, name: str, summary: str, methods: tuple[str, ...], method_help: str
+) -> argparse.ArgumentParser:
+    """The parser of `assay failure-probability` or `assay falsify` with what they share: the
+    design, the failure and a `--method` from `methods` (the first the default)."""
+    parser: argparse.ArgumentParser = commands.add_parser(name, help=summary)
     _add_case(parser)
     parser.add_argument("--design", help="design.json from a run (default: the initial design)")
     parser.add_argument(
@@ -134,6 +138,8 @@ def _add_failure_options(parser: argparse.ArgumentParser) -> None:
         "--threshold", type=float, required=True, help="a failure is a run above this"
     )
     parser.add_argument("--seed", type=int, default=0, help="the key's seed (0)")
+    parser.add_argument("--method", choices=methods, default=methods[0], help=method_help)
+    return parser
 
 
 def _add_problem_options(parser: argparse.ArgumentParser) -> None:
@@ -316,15 +322,12 @@ def build_parser() -> argparse.ArgumentParser:
         _add_executor_options(sub)
         sub.set_defaults(handler=handler)
 
-    failure = commands.add_parser(
-        "failure-probability", help="how likely a run is to fail, with an interval"
-    )
-    _add_failure_options(failure)
-    failure.add_argument(
-        "--method",
-        choices=FAILURE_METHODS,
-        default="mc",
-        help="mc: crude Monte Carlo, exact interval; subset: subset simulation; is: importance "
+    failure = _add_failure_command(
+        commands,
+        "failure-probability",
+        "how likely a run is to fail, with an interval",
+        FAILURE_METHODS,
+        "mc: crude Monte Carlo, exact interval; subset: subset simulation; is: importance "
         "sampling (docs/failure.md)",
     )
     failure.add_argument(
@@ -338,15 +341,12 @@ def build_parser() -> argparse.ArgumentParser:
     failure.add_argument("--json", action="store_true", help="print one JSON object")
     failure.set_defaults(handler=command_failure_probability)
 
-    search = commands.add_parser(
-        "falsify", help="search the exogenous parameters for likely failures"
-    )
-    _add_failure_options(search)
-    search.add_argument(
-        "--method",
-        choices=FALSIFY_METHODS,
-        default="mala",
-        help="mala or hmc: gradient chains; rmh: random-walk chains; random: prior draws",
+    search = _add_failure_command(
+        commands,
+        "falsify",
+        "search the exogenous parameters for likely failures",
+        FALSIFY_METHODS,
+        "mala or hmc: gradient chains; rmh: random-walk chains; random: prior draws",
     )
     search.add_argument("--chains", type=int, default=32, help="Markov chains (32)")
     search.add_argument("--steps", type=int, default=400, help="steps of each chain (400)")

@@ -8,7 +8,8 @@ import pytest
 import scipy.stats
 
 from assay.certify.batched import fit_gev_batch, profile_excess, quantile_upper_limit
-from assay.certify.gev import fit_gev, gev_sample
+from assay.certify.gev import fit_gev
+from assay.certify.gev_distribution import gev_sample
 
 CRIT = float(scipy.stats.chi2.ppf(2 * 0.97 - 1, 1)) / 2
 

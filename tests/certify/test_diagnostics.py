@@ -23,7 +23,8 @@ from assay.certify.diagnostics import (
 )
 from assay.certify.diagnostics_anderson_darling import _ad_pvalue
 from assay.certify.diagnostics_block_size import _doubled
-from assay.certify.gev import fit_gev, gev_quantile, gev_sample
+from assay.certify.gev import fit_gev
+from assay.certify.gev_distribution import gev_quantile, gev_sample
 
 TRUE = (0.0, 1.0, -0.1)
 N = 200  # one sample size throughout, so the batch fitter compiles once

@@ -12,15 +12,13 @@ import scipy.optimize
 import scipy.stats
 from jax.test_util import check_grads
 
-from assay.certify.gev import (
-    GEVFit,
-    fit_gev,
+from assay.certify.gev import GEVFit, fit_gev, order_statistic_index
+from assay.certify.gev_distribution import (
     gev_cdf,
     gev_endpoint,
     gev_logpdf,
     gev_quantile,
     gev_sample,
-    order_statistic_index,
 )
 
 DATA = Path(__file__).parent.parent / "data"

@@ -8,7 +8,7 @@ import pytest
 import scipy.stats
 
 from assay.certify import rules
-from assay.certify.gev import gev_sample
+from assay.certify.gev_distribution import gev_sample
 from assay.certify.rules import (
     RULES,
     STATED_RULE,

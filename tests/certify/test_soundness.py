@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from assay.certify.gev import GEVFit, fit_gev, gev_sample
+from assay.certify.gev import GEVFit, fit_gev
+from assay.certify.gev_distribution import gev_sample
 from assay.certify.soundness import Soundness, ks_soundness
 
 

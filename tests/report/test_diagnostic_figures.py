@@ -7,7 +7,8 @@ from matplotlib.collections import PathCollection, PolyCollection
 from matplotlib.figure import Figure
 
 from assay.certify.diagnostics import gev_diagnostics
-from assay.certify.gev import fit_gev, gev_sample
+from assay.certify.gev import fit_gev
+from assay.certify.gev_distribution import gev_sample
 from assay.report.diagnostic_figures import (
     plot_diagnostics,
     plot_probability,

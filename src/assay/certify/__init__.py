@@ -3,9 +3,8 @@
 from assay.certify.certificate import RULES, Certificate, certify, sensitivity
 from assay.certify.coverage import PARENTS, CoverageResult, coverage_study
 from assay.certify.fit_methods import MLE, Bayes
-from assay.certify.gev import (
-    GEVFit,
-    fit_gev,
+from assay.certify.gev import GEVFit, fit_gev
+from assay.certify.gev_distribution import (
     gev_cdf,
     gev_endpoint,
     gev_logpdf,

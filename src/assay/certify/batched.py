@@ -243,7 +243,7 @@ def fit_gev_batch(data: Any) -> BatchFit:
         A `BatchFit` with one fit per row.
 
     Example:
-        >>> from assay.certify.gev import gev_sample
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 1.0, 2.0, 0.1, (3, 500)))
         >>> fits = fit_gev_batch(x)
         >>> bool(np.all(np.abs(fits.xi - 0.1) < 0.15)), bool(fits.regular.all())
@@ -390,7 +390,8 @@ def quantile_upper_limit(
         The limits in data units.
 
     Example:
-        >>> from assay.certify.gev import fit_gev, gev_sample
+        >>> from assay.certify.gev import fit_gev
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (1, 200)))
         >>> limit = quantile_upper_limit(fit_gev_batch(x), 0.97, 1.88**2 / 2)[0]
         >>> bool(limit > fit_gev(x[0]).quantile(0.97))

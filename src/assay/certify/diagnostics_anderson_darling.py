@@ -175,7 +175,8 @@ def anderson_darling(
         ValueError: bad held-out maxima, alpha or simulations, or a key with a Bayesian fit.
 
     Example:
-        >>> from assay.certify.gev import fit_gev, gev_sample
+        >>> from assay.certify.gev import fit_gev
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(2), 0.0, 1.0, -0.1, (400,)))
         >>> fit = fit_gev(x[:200])
         >>> anderson_darling(fit, x[200:]).rejected

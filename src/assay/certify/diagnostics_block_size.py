@@ -20,8 +20,8 @@ import numpy as np
 import scipy.stats
 from jaxtyping import Array, ArrayLike
 
-from assay.certify.gev import fit_gev, gev_logpdf, gev_quantile
-from assay.certify.gev_distribution import _expm1_over
+from assay.certify.gev import fit_gev
+from assay.certify.gev_distribution import _expm1_over, gev_logpdf, gev_quantile
 from assay.certify.gev_likelihood import _nll_hess, _padded
 from assay.certify.records import Record
 
@@ -199,7 +199,7 @@ def block_size_stability(
         ValueError: too few maxima to merge, non-finite maxima, or an argument out of range.
 
     Example:
-        >>> from assay.certify.gev import gev_sample
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (400,)))
         >>> block_size_stability(x).stable
         True

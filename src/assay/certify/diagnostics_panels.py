@@ -23,7 +23,8 @@ from jaxtyping import Array, Float
 
 from assay._types import Key
 from assay.certify.batched import fit_gev_batch
-from assay.certify.gev import GEVFit, gev_cdf, gev_quantile, gev_sample
+from assay.certify.gev import GEVFit
+from assay.certify.gev_distribution import gev_cdf, gev_quantile, gev_sample
 from assay.certify.records import Record
 
 __all__ = [
@@ -334,7 +335,8 @@ def gev_diagnostics(
         ValueError: a Bayesian fit, or an argument out of range.
 
     Example:
-        >>> from assay.certify.gev import fit_gev, gev_sample
+        >>> from assay.certify.gev import fit_gev
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (200,)))
         >>> fit = fit_gev(x)
         >>> diag = gev_diagnostics(fit, key=jax.random.key(1), simulations=250)

@@ -8,7 +8,8 @@ a Bayesian posterior (`Bayes`, NumPyro NUTS, `assay.certify.gev_bayes`). All fit
 float64 inside a ``jax.enable_x64(True)`` context, whatever the global setting, and leaves the
 global setting alone.
 
-Every name these modules offer their users is importable from here.
+Every name of the fitting modules that their users need is importable from here; the
+distribution's functions from `assay.certify.gev_distribution` (or `assay.certify`).
 """
 
 from __future__ import annotations
@@ -21,13 +22,6 @@ from jaxtyping import ArrayLike
 from assay._types import Key
 from assay.certify.fit_methods import FIT_METHODS, MLE, Bayes, FitMethod, choose_fit_method
 from assay.certify.gev_bayes import _fit_bayes
-from assay.certify.gev_distribution import (
-    gev_cdf,
-    gev_endpoint,
-    gev_logpdf,
-    gev_quantile,
-    gev_sample,
-)
 from assay.certify.gev_fit import GEVFit, Rule, order_statistic_index
 from assay.certify.gev_mle import _fit_mle
 
@@ -40,11 +34,6 @@ __all__ = [
     "Rule",
     "choose_fit_method",
     "fit_gev",
-    "gev_cdf",
-    "gev_endpoint",
-    "gev_logpdf",
-    "gev_quantile",
-    "gev_sample",
     "order_statistic_index",
 ]
 
@@ -112,6 +101,7 @@ def fit_gev(
             Bayesian fit without a key.
 
     Example:
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 3.0, 0.5, 0.1, (500,)))
         >>> fit = fit_gev(x)
         >>> abs(fit.mu - 3.0) < 4 * fit.se_mu

@@ -99,7 +99,8 @@ class GEVFit(Record):
         warnings: plain-language concerns about the fit; empty when none.
 
     Example:
-        >>> from assay.certify.gev import fit_gev, gev_sample
+        >>> from assay.certify.gev import fit_gev
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(1), 0.0, 1.0, -0.2, (200,)))
         >>> fit = fit_gev(x)
         >>> bool(fit.bound(0.97, 0.97) > fit.quantile(0.97))

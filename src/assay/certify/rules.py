@@ -39,7 +39,8 @@ import scipy.stats
 from assay._disk_cache import cached_array, code_identity
 from assay.certify import batched, gev_distribution, gev_likelihood
 from assay.certify.batched import BatchFit, fit_gev_batch, profile_excess, quantile_upper_limit
-from assay.certify.gev import gev_quantile, gev_sample, order_statistic_index
+from assay.certify.gev import order_statistic_index
+from assay.certify.gev_distribution import gev_quantile, gev_sample
 from assay.certify.records import Record
 
 __all__ = [
@@ -301,7 +302,7 @@ def guarded_bounds(
         One `StatedBound` per row.
 
     Example:
-        >>> from assay.certify.gev import gev_sample
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.2, (1, 200)))
         >>> stated = guarded_bounds(x, 0.97, 0.97)[0]
         >>> stated.rule in ("calibrated", "order"), stated.bound >= stated.order

@@ -27,7 +27,8 @@ import numpy as np
 import scipy.stats
 from jaxtyping import ArrayLike
 
-from assay.certify.gev import GEVFit, gev_cdf
+from assay.certify.gev import GEVFit
+from assay.certify.gev_distribution import gev_cdf
 from assay.certify.records import Record
 
 __all__ = ["KSRow", "Soundness", "ks_soundness"]
@@ -145,7 +146,8 @@ def ks_soundness(
 
     Example:
         >>> import jax
-        >>> from assay.certify.gev import fit_gev, gev_sample
+        >>> from assay.certify.gev import fit_gev
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (400,)))
         >>> s = ks_soundness(fit_gev(x[:200]), x[200:])
         >>> s.optimistic

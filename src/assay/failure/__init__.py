@@ -1,11 +1,12 @@
 """How likely a design is to fail: the probability that a metric exceeds a threshold.
 
-`failure_probability` (probability.py) checks its arguments and runs the method asked for:
-crude Monte Carlo with an exact interval (monte_carlo.py), importance sampling with a
-cross-entropy proposal (importance.py) or subset simulation (subset.py), both with approximate
-ones and over the standard-normal coordinates of standard_normal.py; each returns a
-`FailureProbability` (result.py). `falsify` (falsify.py) searches for failures that
-are likely under the prior with BlackJAX's chains and returns `FailureModes` (modes.py).
+`failure_probability` (probability.py) checks its arguments, asks them as one `FailureQuery`
+(query.py) and runs the method asked for: crude Monte Carlo with an exact interval
+(monte_carlo.py), importance sampling with a cross-entropy proposal (importance.py) or subset
+simulation (subset.py), both with approximate ones and over the standard-normal coordinates of
+standard_normal.py; each returns a `FailureProbability` (result.py). `falsify` (falsify.py)
+searches for failures that are likely under the prior with BlackJAX's chains and returns
+`FailureModes` (modes.py).
 """
 
 from assay.failure.falsify import falsify

@@ -69,7 +69,8 @@ import scipy.stats
 from assay._types import Design, Key
 from assay.certify.rules import clopper_pearson
 from assay.failure._checks import check_finite
-from assay.failure.monte_carlo import BLOCK
+from assay.failure.monte_carlo import BLOCK, check_runs_finite
+from assay.failure.query import FailureQuery, intermediate_level
 from assay.failure.result import FailureProbability
 from assay.failure.standard_normal import StandardNormalSpace, standard_normal_space
 from assay.problem import DesignProblem
@@ -87,14 +88,9 @@ _Mixture = tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def importance_sampling(
-    problem: DesignProblem,
-    design: Design,
+    query: FailureQuery,
     *,
-    key: Key,
-    metric: str,
-    threshold: float,
     simulations: int,
-    confidence: float,
     chunk_size: int,
     fit_size: int,
     p0: float,
@@ -112,19 +108,21 @@ def importance_sampling(
         ValueError: a run's metric is not finite (the message says which stage and draw).
 
     Example:
+        >>> query = FailureQuery(toy_problem, jnp.array([1.0]), jax.random.key(0), "cost",
+        ...                      3.0, 0.95)
         >>> result = importance_sampling(
-        ...     toy_problem, jnp.array([1.0]), key=jax.random.key(0), metric="cost",
-        ...     threshold=3.0, simulations=4000, confidence=0.95, chunk_size=1000,
-        ...     fit_size=500, p0=0.1, max_levels=5, components=2, defensive=0.1)
+        ...     query, simulations=4000, chunk_size=1000, fit_size=500, p0=0.1, max_levels=5,
+        ...     components=2, defensive=0.1)
         >>> abs(result.estimate / 0.00811 - 1) < 0.15  # P(a + b > 3), a ~ N(0, 1), b ~ U(0, 1)
         True
         >>> result.simulations, result.reached, result.levels[-1], result.failures
         (4000, True, 3.0, 1674)
     """
+    problem, design, metric, threshold = query.problem, query.design, query.metric, query.threshold
     space = standard_normal_space(problem, "is")
     chunk = min(chunk_size, BLOCK * -(-simulations // BLOCK))
     fit_draws, estimate_chunk = _compiled(problem, metric, fit_size, chunk, components)
-    fitting_key, sampling_key = jax.random.fold_in(key, 0), jax.random.fold_in(key, 1)
+    fitting_key, sampling_key = jax.random.fold_in(query.key, 0), jax.random.fold_in(query.key, 1)
     mixture = _prior_only(space.size, components)
     levels: list[float] = []
     reached = False
@@ -138,9 +136,7 @@ def importance_sampling(
             metric,
             f"fitting level {level_number} (drawn from fold_in(fold_in(key, 0), {level_number}))",
         )
-        ordered = np.sort(values)[::-1]
-        seeds = max(1, math.ceil(p0 * fit_size))
-        level = float(0.5 * (ordered[seeds - 1] + ordered[min(seeds, fit_size - 1)]))
+        level = intermediate_level(values, max(1, math.ceil(p0 * fit_size)))
         reached = level >= threshold
         level = threshold if reached else level
         above = values > level
@@ -164,19 +160,15 @@ def importance_sampling(
         sums, first_bad = estimate_chunk(
             design, sampling_key, jnp.asarray(start), jnp.asarray(runs), threshold_array, *mixture
         )
-        if int(first_bad) < runs:
-            run = int(first_bad)
-            raise ValueError(
-                f"metric {metric!r} is not finite in run {run} of the estimate (draw "
-                f"{run % BLOCK} of block {run // BLOCK}, drawn from fold_in(fold_in(key, 1), "
-                f"{run // BLOCK})); a failure must be decidable: make the metric finite on "
-                "every draw"
-            )
+        check_runs_finite(
+            int(first_bad), runs, metric, " of the estimate", "fold_in(fold_in(key, 1), {})"
+        )
         blocks.extend(np.asarray(sums))
     # Summed exactly (fsum) over the blocks, so that the result does not depend on the chunks.
     weight_sum, square_sum, count = (math.fsum(column) for column in zip(*blocks, strict=True))
     failures = round(count)
     estimate = weight_sum / runs
+    confidence = query.confidence
     quantile = float(scipy.stats.norm.ppf(0.5 + confidence / 2.0))
     if failures:
         variance = max(square_sum - runs * estimate**2, 0.0) / (runs - 1)
@@ -203,16 +195,13 @@ def importance_sampling(
             MIN_EFFECTIVE_SAMPLE_SIZE,
             "" if reached else " (the proposal's fitting did not reach the threshold)",
         )
-    return FailureProbability(
+    return query.result(
+        "is",
         estimate=estimate,
         lower=lower,
         upper=upper,
-        confidence=confidence,
         exact=False,
         simulations=simulations,
-        method="is",
-        metric=metric,
-        threshold=threshold,
         failures=failures,
         effective_sample_size=effective,
         coefficient_of_variation=variation,

@@ -8,13 +8,13 @@ subset simulation (`assay.failure.subset`).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 from assay._batch import check_key
 from assay._types import Design, Key
 from assay.failure._checks import check_design, finite_number, positive_integer
 from assay.failure.importance import importance_sampling
 from assay.failure.monte_carlo import BLOCK, monte_carlo
+from assay.failure.query import FailureQuery
 from assay.failure.result import FailureProbability
 from assay.failure.subset import subset_simulation
 from assay.problem import DesignProblem
@@ -155,15 +155,11 @@ def failure_probability(
                 f"chunk_size must be a multiple of {BLOCK} (the runs of one block of draws), "
                 f"got {chunk}; pass {max(BLOCK, chunk - chunk % BLOCK)}"
             )
+    query = FailureQuery(problem, design, key, metric, threshold, confidence)
     if method == "is":
         return _importance(
-            problem,
-            design,
-            key=key,
-            metric=metric,
-            threshold=threshold,
+            query,
             simulations=simulations,
-            confidence=confidence,
             chunk_size=chunk,
             p0=p0,
             max_levels=max_levels,
@@ -173,16 +169,7 @@ def failure_probability(
         )
     if method == "mc":
         runs = positive_integer(100_000 if simulations is None else simulations, "simulations")
-        return monte_carlo(
-            problem,
-            design,
-            key=key,
-            metric=metric,
-            threshold=threshold,
-            simulations=runs,
-            confidence=confidence,
-            chunk_size=chunk,
-        )
+        return monte_carlo(query, simulations=runs, chunk_size=chunk)
     level = finite_number(0.1 if p0 is None else p0, "p0", "a probability in (0, 0.5]")
     if not 0.0 < level <= 0.5:
         raise ValueError(f"p0 must be in (0, 0.5], e.g. 0.1; got {level!r}")
@@ -200,30 +187,24 @@ def failure_probability(
         if proposal_scale <= 0:
             raise ValueError(f"proposal_scale must be positive, got {proposal_scale!r}")
     return subset_simulation(
-        problem,
-        design,
-        key=key,
-        metric=metric,
-        threshold=threshold,
+        query,
         level_size=size,
         p0=level,
         max_levels=positive_integer(20 if max_levels is None else max_levels, "max_levels"),
         proposal_scale=proposal_scale,
-        confidence=confidence,
     )
 
 
 def _importance(
-    problem: DesignProblem,
-    design: Design,
+    query: FailureQuery,
     *,
     simulations: int | None,
+    chunk_size: int,
     p0: float | None,
     max_levels: int | None,
     fit_size: int | None,
     components: int | None,
     defensive: float | None,
-    **checked: Any,
 ) -> FailureProbability:
     """`method="is"`'s own options checked and defaulted, then `importance_sampling`."""
     level = finite_number(0.1 if p0 is None else p0, "p0", "a probability in (0, 0.5]")
@@ -245,13 +226,12 @@ def _importance(
             f"{2 * size} or more, or a smaller fit_size"
         )
     return importance_sampling(
-        problem,
-        design,
+        query,
         simulations=runs,
+        chunk_size=chunk_size,
         fit_size=size,
         p0=level,
         max_levels=positive_integer(10 if max_levels is None else max_levels, "max_levels"),
         components=positive_integer(4 if components is None else components, "components"),
         defensive=alpha,
-        **checked,
     )

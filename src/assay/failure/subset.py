@@ -42,6 +42,7 @@ import scipy.stats
 
 from assay._types import Design, Key
 from assay.failure._checks import check_finite
+from assay.failure.query import FailureQuery, intermediate_level
 from assay.failure.result import FailureProbability
 from assay.failure.standard_normal import standard_normal_space
 from assay.problem import DesignProblem
@@ -59,17 +60,12 @@ GROUPS = 10
 
 
 def subset_simulation(
-    problem: DesignProblem,
-    design: Design,
+    query: FailureQuery,
     *,
-    key: Key,
-    metric: str,
-    threshold: float,
     level_size: int,
     p0: float,
     max_levels: int,
     proposal_scale: float | None,
-    confidence: float,
 ) -> FailureProbability:
     """The probability that `metric` exceeds `threshold`, by subset simulation.
 
@@ -79,26 +75,25 @@ def subset_simulation(
     `fold_in(key, i)`. A proposal whose metric is not finite is rejected.
 
     Args:
-        problem: the design problem; every varying exogenous name needs a continuous support.
-        design: the design to simulate.
-        key: the random key.
-        metric: the metric's name.
-        threshold: a failure is a run whose metric is above this.
+        query: the question; every varying exogenous name of its problem needs a continuous
+            support.
         level_size: samples per level (Au and Beck's N).
         p0: the conditional probability of each intermediate level.
         max_levels: the most intermediate levels.
         proposal_scale: λ, the proposal's step in each standard-normal coordinate over the
             seeds' standard deviation there (capped at a step of 1, an independent draw),
             fixed at every level; `None` adapts it toward an acceptance of 0.44, from 0.6.
-        confidence: the two-sided confidence of the approximate interval.
 
     Example:
-        >>> result = subset_simulation(toy_problem, jnp.array([1.0]), key=jax.random.key(0),
-        ...                            metric="cost", threshold=3.0, level_size=100, p0=0.1,
-        ...                            max_levels=5, proposal_scale=None, confidence=0.95)
+        >>> query = FailureQuery(toy_problem, jnp.array([1.0]), jax.random.key(0), "cost",
+        ...                      3.0, 0.95)
+        >>> result = subset_simulation(query, level_size=100, p0=0.1, max_levels=5,
+        ...                            proposal_scale=None)
         >>> len(result.levels) >= 1, result.simulations == 100 + 90 * len(result.levels)
         (True, True)
     """
+    problem, design, key, metric = query.problem, query.design, query.key, query.metric
+    threshold = query.threshold
     space = standard_normal_space(problem, "subset")
     seeds = round(level_size * p0)
     steps = level_size // seeds
@@ -115,8 +110,7 @@ def subset_simulation(
     variations: list[float] = []
     while len(levels) < max_levels and np.mean(values > threshold) < p0:
         flat = values.reshape(-1)
-        ordered = np.sort(flat)[::-1]
-        level = float(0.5 * (ordered[seeds - 1] + ordered[seeds]))
+        level = intermediate_level(flat, seeds)
         above = np.flatnonzero(flat > level)
         if not above.size:
             break  # every sample has the same metric value: the levels cannot rise
@@ -145,7 +139,7 @@ def subset_simulation(
     variations.append(squared_variation(values > threshold))
     estimate = math.prod(conditional)
     simulations = level_size + len(levels) * (level_size - seeds)
-    quantile = float(scipy.stats.norm.ppf(0.5 + confidence / 2.0))
+    quantile = float(scipy.stats.norm.ppf(0.5 + query.confidence / 2.0))
     if estimate > 0:
         variation = _correlated(variations)
         width = quantile * math.sqrt(math.log1p(variation))
@@ -158,16 +152,13 @@ def subset_simulation(
         reach = math.prod(conditional[:-1])
         width = quantile * math.sqrt(math.log1p(_correlated(variations[:-1])))
         lower, upper, size = 0.0, min(1.0, reach * math.exp(width)), math.nan
-    return FailureProbability(
+    return query.result(
+        "subset",
         estimate=estimate,
         lower=lower,
         upper=upper,
-        confidence=confidence,
         exact=False,
         simulations=simulations,
-        method="subset",
-        metric=metric,
-        threshold=threshold,
         failures=None,
         effective_sample_size=size,
         coefficient_of_variation=math.sqrt(variation),

@@ -193,7 +193,8 @@ def plot_diagnostics(diag: GEVDiagnostics) -> Figure:
 
     Example:
         >>> from assay.certify.diagnostics import gev_diagnostics
-        >>> from assay.certify.gev import fit_gev, gev_sample
+        >>> from assay.certify.gev import fit_gev
+        >>> from assay.certify.gev_distribution import gev_sample
         >>> x = np.asarray(gev_sample(jax.random.key(0), 0.0, 1.0, -0.1, (200,)))
         >>> diag = gev_diagnostics(fit_gev(x), key=jax.random.key(1), simulations=250)
         >>> len(plot_diagnostics(diag).axes)

@@ -16,7 +16,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from assay.certify.certificate import _number
-from assay.certify.gev import gev_cdf
+from assay.certify.gev_distribution import gev_cdf
 
 if TYPE_CHECKING:
     from assay.certify.certificate import Certificate
