@@ -576,6 +576,7 @@ def test_every_command_says_the_same_about_the_metric():
         "certify",
         "failure-probability",
         "falsify",
+        "repair",
         "run",
         "sensitivity",
     ]

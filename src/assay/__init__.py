@@ -26,8 +26,10 @@ from assay.failure import (
     FailureMode,
     FailureModes,
     FailureProbability,
+    Repair,
     failure_probability,
     falsify,
+    repair,
 )
 from assay.optimize import (
     CMAES,
@@ -63,6 +65,7 @@ __all__ = [
     "IterationRecord",
     "NonFiniteObjectiveError",
     "OptimizeResult",
+    "Repair",
     "Soundness",
     "Status",
     "TrustConstr",
@@ -77,6 +80,7 @@ __all__ = [
     "fit_gev",
     "ks_soundness",
     "optimize",
+    "repair",
     "sensitivity",
     "slope_maxima",
 ]

@@ -43,6 +43,7 @@ __all__ = [
     "command_fit_gev",
     "command_new",
     "command_optimize",
+    "command_repair",
     "command_report",
     "command_run",
     "command_sensitivity",
@@ -360,6 +361,56 @@ def command_falsify(args: argparse.Namespace) -> int:
     if rows:
         print(table(rows, ("mode", "failures", "prior mass", metric)))
     print(f"wrote {out}/")
+    return 0
+
+
+def command_repair(args: argparse.Namespace) -> int:
+    """`assay repair`: rounds of failure search and design steps, and the design before and
+    after checked alike."""
+    from assay._io import atomic_write_json
+    from assay.failure import repair
+    from assay.run_settings import check_output
+    from assay.runs import save_design
+
+    problem, design, failure = _failure_question(args)
+    out = check_output(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    certificate: bool | dict[str, Any] = False
+    if args.blocks:
+        certificate = {"blocks": args.blocks, "block_size": args.block_size}
+    result = repair(
+        problem,
+        design,
+        **failure,
+        rounds=args.rounds,
+        weight=args.weight,
+        samples=args.samples,
+        chains=args.chains,
+        steps=args.steps,
+        simulations=args.simulations,
+        certificate=certificate,
+        checkpoint=out / "repair.npz",
+    )
+    atomic_write_json(out / "repair.json", result.to_dict())
+    save_design(
+        out / "design.json",
+        problem,
+        problem.unflatten(result.design),
+        args.case,
+        problem_options(args),
+    )
+    rows = [
+        (r.round, r.found, r.kept, r.objective_before, r.objective_after, r.penalty)
+        for r in result.rounds
+    ]
+    print(table(rows, ("round", "failures found", "kept", "J before", "J after", "penalty")))
+    summary = []
+    for name, check in (("before", result.before), ("after", result.after)):
+        rate, bound = check.failure, check.certificate and check.certificate.bound
+        summary.append((name, check.mean_cost, rate.estimate, rate.lower, rate.upper, bound))
+    failing = f"P({result.metric} > {result.threshold:g})"
+    print(table(summary, ("design", "mean cost", failing, "lower", "upper", "bound")))
+    print(f"stopped: {result.stopped}; wrote {out}/")
     return 0
 
 

@@ -29,6 +29,7 @@ from assay._cli_commands import (
     command_fit_gev,
     command_new,
     command_optimize,
+    command_repair,
     command_report,
     command_run,
     command_sensitivity,
@@ -356,6 +357,43 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for failure_modes.json and failing_draws.npz",
     )
     search.set_defaults(handler=command_falsify)
+
+    mend = _add_failure_command(
+        commands,
+        "repair",
+        "repair a design against the failures a search finds (docs/failure.md)",
+        FALSIFY_METHODS,
+        "the search's method: mala or hmc: gradient chains; rmh: random-walk chains; random",
+    )
+    mend.add_argument("--rounds", type=int, default=3, help="search-and-step rounds (3)")
+    mend.add_argument(
+        "--weight", type=float, default=1.0, help="the penalty's weight against the mean cost (1)"
+    )
+    mend.add_argument("--samples", type=int, default=512, help="the mean cost's sample set (512)")
+    mend.add_argument("--chains", type=int, default=32, help="the search's chains (32)")
+    mend.add_argument("--steps", type=int, default=400, help="each chain's steps (400)")
+    mend.add_argument(
+        "--simulations",
+        type=int,
+        default=100_000,
+        help="crude Monte Carlo runs of the failure rate before and after (100,000)",
+    )
+    mend.add_argument(
+        "--blocks",
+        type=int,
+        default=1000,
+        help="blocks of the certificate before and after; 0 certifies neither (1,000)",
+    )
+    mend.add_argument(
+        "--block-size", type=int, default=1000, help="the certificate's block size (1,000)"
+    )
+    mend.add_argument(
+        "--out",
+        required=True,
+        help="folder for repair.json, the repaired design.json and the checkpoint repair.npz "
+        "(an interrupted repair given the same folder resumes)",
+    )
+    mend.set_defaults(handler=command_repair)
 
     fit = commands.add_parser("fit-gev", help="fit a GEV to a column of maxima in a CSV file")
     fit.add_argument("file", help="a CSV file with a header row")

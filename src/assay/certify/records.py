@@ -6,7 +6,8 @@ it ``to_dict`` (a JSON-ready dict, one key per field in declaration order) and `
 inverse). Each value is converted by its field's declared type: an array (``np.ndarray``, or
 jaxtyping's ``Float``, ``Int`` or ``Bool[np.ndarray, ...]``) becomes nested lists of floats,
 ints or bools and is read back as a float64, int64 or bool array; a tuple becomes a list; a
-nested `Record` uses its own methods; a scalar is written as it is and read through its type
+nested `Record`, or any value with ``to_dict`` and ``from_dict`` (a `Certificate`), uses its
+own methods; a scalar is written as it is and read through its type
 (``float``, ``int``, ``bool``, ``str``). Fields missing from the dict take their defaults, and
 keys that are not fields (values a class derives for readers of the JSON) are ignored.
 """
@@ -75,8 +76,8 @@ def _codec(hint: Any) -> _Codec:
             lambda v: {k: item.write(x) for k, x in v.items()},
             lambda v: {k: item.read(x) for k, x in v.items()},
         )
-    if isinstance(hint, type) and issubclass(hint, Record):
-        return _Codec(lambda v: v.to_dict(), hint.from_dict)
+    if isinstance(hint, type) and all(hasattr(hint, m) for m in ("to_dict", "from_dict")):
+        return _Codec(lambda v: v.to_dict(), typing.cast(Any, hint).from_dict)
     if isinstance(hint, type) and issubclass(hint, np.ndarray | jaxtyping.AbstractArray):
         dtype = _array_dtype(hint)
         return _Codec(

@@ -18,7 +18,7 @@ import numpy as np
 from assay._io import atomic_write_npz
 from assay.fingerprint import fingerprint_differences
 
-__all__ = ["STORE_FILE", "read_store", "store_file", "write_store"]
+__all__ = ["STORE_FILE", "read_store", "store_differences", "store_file", "write_store"]
 
 STORE_FILE = "block_maxima.npz"
 """The store's file name in a directory given as `store=`."""
@@ -57,11 +57,10 @@ def read_store(
             f"store {str(path)!r} is not a block-maxima store written by assay ({error}); "
             "remove it or give another path"
         ) from None
-    different = sorted(k for k in set(stored) | set(identity) if stored.get(k) != identity.get(k))
+    different = store_differences(stored, identity)
     if different:
-        details = "; ".join(_store_difference(k, stored.get(k), identity.get(k)) for k in different)
         raise ValueError(
-            f"store {str(path)!r} belongs to a different run ({details}); "
+            f"store {str(path)!r} belongs to a different run ({'; '.join(different)}); "
             "give a new store path for this problem, design, key, metric and block size, or "
             "delete it (its blocks are then simulated again)"
         )
@@ -74,6 +73,18 @@ def read_store(
             "pass another store="
         )
     return start, maxima, failures, top
+
+
+def store_differences(stored: Mapping[str, Any], identity: Mapping[str, Any]) -> list[str]:
+    """How a stored identity differs from the run's, in words, an entry a line (a problem's
+    fingerprint by what differs in it); empty when they agree.
+
+    Example:
+        >>> store_differences({"seed": 0, "metric": "cost"}, {"seed": 1, "metric": "cost"})
+        ['seed: stored 0, requested 1']
+    """
+    different = sorted(k for k in set(stored) | set(identity) if stored.get(k) != identity.get(k))
+    return [_store_difference(k, stored.get(k), identity.get(k)) for k in different]
 
 
 def _store_difference(name: str, stored: Any, requested: Any) -> str:

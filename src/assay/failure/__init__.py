@@ -6,12 +6,14 @@
 simulation (subset.py), both with approximate ones and over the standard-normal coordinates of
 standard_normal.py; each returns a `FailureProbability` (result.py). `falsify` (falsify.py)
 searches for failures that are likely under the prior with BlackJAX's chains and returns
-`FailureModes` (modes.py).
+`FailureModes` (modes.py). `repair` (repair.py) alternates that search with a design step
+against the failures found, and checks the design before and after.
 """
 
 from assay.failure.falsify import falsify
 from assay.failure.modes import FailureMode, FailureModes
 from assay.failure.probability import METHODS, failure_probability
+from assay.failure.repair import Repair, RepairCheck, RepairRound, repair
 from assay.failure.result import FailureProbability
 
 __all__ = [
@@ -19,6 +21,10 @@ __all__ = [
     "FailureMode",
     "FailureModes",
     "FailureProbability",
+    "Repair",
+    "RepairCheck",
+    "RepairRound",
     "failure_probability",
     "falsify",
+    "repair",
 ]
