@@ -262,6 +262,15 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     if extra:
         provenance = {**certificate.provenance, **extra}
         certificate = dataclasses.replace(certificate, provenance=provenance)
+    if getattr(args, "challenge", False):
+        if certificate.credibly_bounded:
+            from assay.failure import challenge
+
+            certificate = challenge(
+                problem, design, certificate, key=_keys.challenge_key(args.seed)
+            )
+        else:
+            print("--challenge: the certificate states no end point; nothing to challenge")
     path = certificate.save(out / f"certificate-{kind}.json")
     print(certificate.summary_table())
     if chosen is not None:

@@ -15,7 +15,7 @@ certificates' draws.
 the same seed, so their optimizations of one problem start from the same sample set.
 
 `assay failure-probability --seed s` draws from `failure_key(s)`, apart from every stage of a
-run.
+run; `assay certify --challenge` searches above the end point from `challenge_key(s)`.
 
 `assay coverage` studies synthetic parents, not a run: parent `i` of `PARENTS` with seed `s`
 draws from `fold_in(key(s), i)` (`coverage_key`). Parent `i`'s key is then a run's stage `i`
@@ -23,9 +23,9 @@ key for the same seed; a study draws synthetic maxima and is never combined with
 
 Example:
     >>> stages = [optimization_key, certification_key, screening_key, sensitivity_key, fit_key]
-    >>> others = [figures_key, battery_key, failure_key]
+    >>> others = [figures_key, battery_key, failure_key, challenge_key]
     >>> len({key_words(stage(0)) for stage in [*stages, *others]})  # all apart
-    8
+    9
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import Any
 import jax
 import numpy as np
 
-OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY, SCREEN, FAILURE = 0, 1, 2, 3, 4, 5, 6, 7
+OPTIMIZE, CERTIFY, FIT, FIGURES, SENSITIVITY, BATTERY, SCREEN, FAILURE, CHALLENGE = range(9)
 """The stage constants folded into a seed's key."""
 
 SEED_LIMIT = 2**63
@@ -161,6 +161,16 @@ def failure_key(seed: int) -> jax.Array:
         True
     """
     return _stage(seed, FAILURE)
+
+
+def challenge_key(seed: int) -> jax.Array:
+    """The key of the search that `assay certify --challenge` runs against the end point.
+
+    Example:
+        >>> key_words(challenge_key(0)) != key_words(failure_key(0))
+        True
+    """
+    return _stage(seed, CHALLENGE)
 
 
 def key_words(key: jax.Array) -> tuple[int, ...]:

@@ -312,6 +312,14 @@ def build_parser() -> argparse.ArgumentParser:
             "options, the design, metric, seed, block size and precision: another design gets "
             "another folder, the same command resumes in its own)",
         )
+        if name == "certify":
+            sub.add_argument(
+                "--challenge",
+                action="store_true",
+                help="search for runs above the certificate's end point (32 MALA chains of "
+                "400 steps, from the seed's own key); one found refutes the end point, and "
+                "the certificate says so",
+            )
         if name == "sensitivity":
             sub.add_argument(
                 "--vary",

@@ -15,6 +15,7 @@ import numpy as np
 from jaxtyping import Float
 
 from assay._io import atomic_write_json
+from assay.certify.challenged import Challenge
 from assay.certify.gev import GEVFit
 from assay.certify.maxima import BlockMaxima
 from assay.certify.records import Record
@@ -109,6 +110,9 @@ class Certificate:
         provenance: design hash, the problem's fingerprint (`problem_fingerprint`, its
             digest, and `problem_fingerprint_parts`; see `assay.fingerprint`), key data,
             sizes, versions, UTC time and timings.
+        challenge: a failure-mode search against `endpoint_bound` (`assay.challenge`), or
+            `None` when none was run; when it found a run above the end point, the statement
+            says the end point is refuted.
     """
 
     kind: Literal["worst-case", "sensitivity"]
@@ -135,6 +139,7 @@ class Certificate:
     stated: StatedBound | None = None
     exceedances: Exceedances | None = None
     diagnostics: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    challenge: Challenge | None = None
 
     @property
     def level(self) -> float:
@@ -185,6 +190,7 @@ class Certificate:
             "stated": None if self.stated is None else self.stated.to_dict(),
             "exceedances": None if self.exceedances is None else self.exceedances.to_dict(),
             "diagnostics": _plain(dict(self.diagnostics)),
+            "challenge": None if self.challenge is None else self.challenge.to_dict(),
         }
 
     @classmethod
@@ -196,6 +202,7 @@ class Certificate:
             )
         stated = data.get("stated")
         exceedances = data.get("exceedances")
+        challenge = data.get("challenge")
         return cls(
             kind=data["kind"],
             metric=str(data["metric"]),
@@ -221,6 +228,7 @@ class Certificate:
             stated=None if stated is None else StatedBound.from_dict(stated),
             exceedances=None if exceedances is None else Exceedances.from_dict(exceedances),
             diagnostics=dict(data.get("diagnostics") or {}),
+            challenge=None if challenge is None else Challenge.from_dict(challenge),
         )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -297,6 +305,8 @@ class Certificate:
         if self.exceedances is not None:
             units = "pairs" if self.kind == "sensitivity" else "runs"
             rows.append(("runs above threshold", self.exceedances.sentence(units)))
+        if self.challenge is not None:
+            rows.append(("end point challenged", _challenge_text(self.challenge)))
         if self.soundness is not None:
             for row in _soundness_rows(self.soundness):
                 rows.append(
@@ -311,6 +321,21 @@ class Certificate:
         width = max(len(name) for name, _ in rows)
         lines = [f"{name:<{width}}  {value}" for name, value in rows]
         return "\n".join([*lines, "", self.statement])
+
+
+def _challenge_text(challenge: Challenge) -> str:
+    """What a challenge of the end point found, in a line."""
+    search = (
+        f"{challenge.method}, {challenge.chains} chains x {challenge.steps} steps, "
+        f"{challenge.simulations:,} simulations"
+    )
+    if not challenge.refuted:
+        return f"no run above {_number(challenge.threshold)} found ({search})"
+    return (
+        f"REFUTED: {challenge.found:,} runs above {_number(challenge.threshold)}, the worst at "
+        f"{_number(challenge.worst)} (log prior density {challenge.worst_log_prior:.4g}; "
+        f"{search})"
+    )
 
 
 def _optional_float(value: Any) -> float | None:

@@ -111,6 +111,12 @@ def statement(certificate: Certificate, warnings: Sequence[str] = ()) -> str:
                     f"{_number(endpoint_bound)}: a model extrapolation, not a proof that "
                     f"{metric}∘S is Lipschitz in {_names(vary or ())} with that constant"
                 )
+            elif certificate.challenge is not None and certificate.challenge.refuted:
+                notes.append(
+                    f"the fitted distribution's upper end point would be at most "
+                    f"{_number(endpoint_bound)}, but a search found a run at "
+                    f"{_number(certificate.challenge.worst)}: the end point is refuted"
+                )
             else:
                 notes.append(
                     f"the fitted distribution's upper end point is at most "

@@ -7,9 +7,11 @@ simulation (subset.py), both with approximate ones and over the standard-normal 
 standard_normal.py; each returns a `FailureProbability` (result.py). `falsify` (falsify.py)
 searches for failures that are likely under the prior with BlackJAX's chains and returns
 `FailureModes` (modes.py). `repair` (repair.py) alternates that search with a design step
-against the failures found, and checks the design before and after.
+against the failures found, and checks the design before and after; `challenge`
+(challenge.py) searches for runs above a certificate's end point.
 """
 
+from assay.failure.challenge import challenge
 from assay.failure.falsify import falsify
 from assay.failure.modes import FailureMode, FailureModes
 from assay.failure.probability import METHODS, failure_probability
@@ -24,6 +26,7 @@ __all__ = [
     "Repair",
     "RepairCheck",
     "RepairRound",
+    "challenge",
     "failure_probability",
     "falsify",
     "repair",
