@@ -102,6 +102,8 @@ def test_the_result_round_trips_through_json_with_its_certificates():
         ({"metric": "speed"}, "speed"),
         ({"weight": 0.0}, "weight must be positive"),
         ({"rounds": 0}, "rounds must be a positive integer"),
+        ({"simulations": 0}, "simulations must be a positive integer"),
+        ({"confidence": 1.0}, "confidence must be in"),
         ({"certificate": {"metric": "cost"}}, "cannot set the metric"),
         ({"certificate": "yes"}, "certificate must be True, False or a mapping"),
     ],

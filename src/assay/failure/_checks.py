@@ -15,7 +15,14 @@ from assay._design_text import bound_rows
 from assay._types import Design
 from assay.problem import DesignProblem
 
-__all__ = ["check_design", "check_finite", "finite_number", "positive", "positive_integer"]
+__all__ = [
+    "check_design",
+    "check_finite",
+    "confidence_level",
+    "finite_number",
+    "positive",
+    "positive_integer",
+]
 
 
 def finite_number(value: Any, name: str, meaning: str) -> float:
@@ -43,6 +50,19 @@ def positive(value: Any, name: str, meaning: str) -> float:
     if number <= 0:
         raise ValueError(f"{name} must be positive ({meaning}), got {value!r}")
     return number
+
+
+def confidence_level(value: Any) -> float:
+    """`value` as a confidence level in (0, 1), or a ValueError that says so.
+
+    Example:
+        >>> confidence_level(0.95)
+        0.95
+    """
+    level = finite_number(value, "confidence", "a level in (0, 1), e.g. 0.95")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), e.g. 0.95; got {value!r}")
+    return level
 
 
 def positive_integer(value: Any, name: str) -> int:

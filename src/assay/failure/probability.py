@@ -11,7 +11,7 @@ import math
 
 from assay._batch import check_key
 from assay._types import Design, Key
-from assay.failure._checks import check_design, finite_number, positive_integer
+from assay.failure._checks import check_design, confidence_level, finite_number, positive_integer
 from assay.failure.importance import importance_sampling
 from assay.failure.monte_carlo import BLOCK, monte_carlo
 from assay.failure.query import FailureQuery
@@ -144,9 +144,7 @@ def failure_probability(
         raise ValueError(f"metric must be a metric's name, got {metric!r}")
     problem.metric(metric)
     threshold = finite_number(threshold, "threshold", "a failure is a run above it")
-    confidence = finite_number(confidence, "confidence", "a level in (0, 1), e.g. 0.95")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), e.g. 0.95; got {confidence!r}")
+    confidence = confidence_level(confidence)
     check_design(problem, design)
     if method in ("mc", "is"):
         chunk = positive_integer(10_000 if chunk_size is None else chunk_size, "chunk_size")

@@ -50,7 +50,13 @@ from assay._types import Design, Key
 from assay.certify.certificate import Certificate, certify
 from assay.certify.records import Record
 from assay.certify.storing import store_differences
-from assay.failure._checks import check_design, finite_number, positive, positive_integer
+from assay.failure._checks import (
+    check_design,
+    confidence_level,
+    finite_number,
+    positive,
+    positive_integer,
+)
 from assay.failure.falsify import falsify
 from assay.failure.probability import failure_probability
 from assay.failure.result import FailureProbability
@@ -220,6 +226,8 @@ def repair(
     iterations = positive_integer(iterations, "iterations")
     learning_rate = positive(learning_rate, "learning_rate", "Adam's step in typical sizes")
     keep = positive_integer(keep, "keep")
+    simulations = positive_integer(simulations, "simulations")
+    confidence = confidence_level(confidence)
     options = _certificate_options(certificate)
     identity = {
         "key": np.asarray(jax.random.key_data(key)).ravel().tolist(),
@@ -279,14 +287,14 @@ def repair(
             )
         if path is not None:
             _write_checkpoint(path, identity, done, kept, width)
-    check_key_, certify_key = jax.random.fold_in(key, 2), jax.random.fold_in(key, 3)
+    rate_key, certify_key = jax.random.fold_in(key, 2), jax.random.fold_in(key, 3)
     fresh_phis = problem.sample_exogenous(jax.random.fold_in(key, 4), samples)
 
     def check(checked: Design) -> RepairCheck:
         rate = failure_probability(
             problem,
             checked,
-            key=check_key_,
+            key=rate_key,
             metric=metric,
             threshold=threshold,
             simulations=simulations,
