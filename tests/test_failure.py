@@ -425,6 +425,11 @@ def test_importance_sampling_warns_when_few_failures_carry_the_estimate(normals,
     assert result.effective_sample_size < 100
     assert "effective sample size of the failing draws" in caplog.text
     assert "did not reach the threshold" in caplog.text
+    # The interval is then Hoeffding's for summands in [0, 1 / defensive] over the 3,500 runs
+    # left after the fitting's 500: valid whatever the weights, so it holds the truth.
+    half = math.sqrt(math.log(2.0 / 0.05) / (2.0 * 3_500)) / 0.1
+    assert result.upper == pytest.approx(min(1.0, result.estimate + half), rel=1e-12)
+    assert result.lower == max(0.0, result.estimate - half) and result.lower <= 1e-5
 
 
 def test_importance_sampling_does_not_depend_on_the_chunk_size(normals):

@@ -50,9 +50,13 @@ probability (P(fail) = E_q[w 1{fail}] <= P_q(fail) / α).
 
 **Effective sample size** (Kish): (Σ w)² / Σ w² over the failing draws of the estimate, the
 number of equally weighted failures they are worth. Below `MIN_EFFECTIVE_SAMPLE_SIZE` the
-estimate rests on a few large weights and its interval is unreliable: a warning is logged
-on the logger "assay.failure". It does not detect a failure mode the proposal missed
-altogether (that mode's failures are then merely rare, each with a weight of at most 1 / α).
+estimate rests on a few large weights, and the normal interval, whose standard deviation comes
+from those same few weights, can exclude the truth by many orders of magnitude (on the AGV's 363
+coordinates it did, docs/failure.md). The interval is then Hoeffding's, estimate ± (1 / α)
+sqrt(log(2 / (1 - confidence)) / (2 n)), clipped to [0, 1]: valid at any n, since every
+summand lies in [0, 1 / α], and wide; and a warning is logged on the logger "assay.failure".
+The effective sample size does not detect a failure mode the proposal missed altogether (that
+mode's failures are then merely rare, each with a weight of at most 1 / α).
 """
 
 from __future__ import annotations
@@ -179,14 +183,20 @@ def importance_sampling(
         )
         effective = weight_sum**2 / square_sum
         variation = spread / estimate
+        if effective < MIN_EFFECTIVE_SAMPLE_SIZE:
+            # Too few weights carry the estimate for the normal interval: Hoeffding's, valid at
+            # any sample size for summands in [0, 1 / defensive], the bound on the weights.
+            half = math.sqrt(math.log(2.0 / (1.0 - confidence)) / (2.0 * runs)) / defensive
+            lower, upper = max(0.0, estimate - half), min(1.0, estimate + half)
     else:
         lower, upper = 0.0, min(1.0, clopper_pearson(0, runs, confidence)[1] / defensive)
         effective, variation = 0.0, math.inf
     if effective < MIN_EFFECTIVE_SAMPLE_SIZE:
         _LOGGER.warning(
             "importance sampling of P(%s > %g): the effective sample size of the failing draws "
-            "is %.1f (%d failures in %d runs), below %g, so the interval is unreliable%s; pass "
-            "more simulations, a larger fit_size or max_levels, or use method='subset'",
+            "is %.1f (%d failures in %d runs), below %g, so the estimate is unreliable and the "
+            "interval is Hoeffding's for weights of at most 1 / defensive (valid, but wide)%s; "
+            "pass more simulations, a larger fit_size or max_levels, or use method='subset'",
             metric,
             threshold,
             effective,

@@ -78,7 +78,8 @@ def failure_probability(
     by 1 / `defensive` (Hesterberg 1995). The rest of `simulations` estimate the probability
     as the mean of the weighted failure indicators. Its interval is the asymptotic normal one
     from their sample variance, clipped to [0, 1]; `effective_sample_size` is Kish's over the
-    failing draws, and a warning is logged (logger "assay.failure") when it is below 100. It
+    failing draws, and when it is below 100 a warning is logged (logger "assay.failure") and
+    the interval is Hoeffding's for summands bounded by 1 / `defensive` (valid, wide). It
     reaches 1e-5 in a few tens of thousands of runs in low dimension; a Gaussian mixture
     fitted from `fit_size` draws degrades with the number of exogenous coordinates, where
     `"subset"` holds. Same requirements on the exogenous names as `"subset"`.
