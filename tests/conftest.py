@@ -23,6 +23,37 @@ TARGET_PROBLEM = textwrap.dedent(
 )
 
 
+TOY_WITH_RUNS = textwrap.dedent(
+    """
+    from matplotlib.figure import Figure
+
+    from assay.cases import Case, toy
+
+
+    def make():
+        return toy.problem()
+
+
+    def run_figure(problem, design, exogenous):
+        figure = Figure(figsize=(3, 2))
+        figure.add_subplot().plot(exogenous["noise"])
+        return figure
+
+
+    CASE = Case(make, run_figure=run_figure)
+    """
+)
+
+
+@pytest.fixture
+def toy_with_runs(tmp_path):
+    """The toy case with a `run_figure` hook that draws a run's noise, as a file; returns its
+    `path:make` case name."""
+    path = tmp_path / "toy_with_runs.py"
+    path.write_text(TOY_WITH_RUNS)
+    return f"{path}:make"
+
+
 @pytest.fixture
 def key():
     return jax.random.key(0)

@@ -71,9 +71,56 @@ def test_what_cannot_be_challenged_is_refused(spiked):
         assay.challenge(normal, normal.design, unbounded, key=jax.random.key(1))
     with pytest.raises(ValueError, match="not the certified one"):
         assay.challenge(problem, jnp.array([0.5]), certificate, key=jax.random.key(1))
-    slopes = assay.sensitivity(normal, normal.design, key=jax.random.key(0), **SMALL)
-    with pytest.raises(ValueError, match="sensitivity certificate"):
-        assay.challenge(normal, normal.design, slopes, key=jax.random.key(1))
+
+
+def _cubic_problem() -> assay.DesignProblem:
+    """J = a^3 + u, a ~ U(-1, 1): the slope of a pair over a is a1^2 + a1 a2 + a2^2, at most
+    3, which only pairs near a corner (both near 1 or both near -1) come close to."""
+    return assay.DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"a": dist.Uniform(-1.0, 1.0), "u": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] ** 3 + phi["u"],
+        cost=lambda x: x,
+    )
+
+
+@pytest.mark.parametrize(
+    ("seed", "refuted"),
+    # Seed 1's 1,000 pairs put the slopes' end point at 2.93, below the true 3; seed 0's at
+    # 5.19, above it.
+    [(1, True), (0, False)],
+)
+def test_a_sensitivity_end_point_is_challenged_by_a_search_over_pairs(seed, refuted):
+    problem = _cubic_problem()
+    study = dict(vary=["a"], nominal={"u": 0.5})
+    slopes = assay.sensitivity(problem, problem.design, key=jax.random.key(seed), **study, **SMALL)
+    assert slopes.credibly_bounded
+    assert (slopes.endpoint_bound < 3.0) == refuted
+    checked = assay.challenge(
+        problem, problem.design, slopes, key=jax.random.key(2), nominal=study["nominal"]
+    )
+    found = checked.challenge
+    assert found.refuted == refuted and found.threshold == slopes.endpoint_bound
+    assert checked.bound == slopes.bound
+    if not refuted:
+        assert found.found == 0 and "refuted" not in checked.statement
+        return
+    first, second = float(found.worst_draw["a/1"]), float(found.worst_draw["a/2"])
+    assert float(found.worst_draw["u"]) == 0.5  # the nominal name stays at its value
+    # The slope of the pair, by hand: (a1^3 - a2^3) / |a1 - a2|, within the true supremum 3.
+    assert found.worst == pytest.approx(first**2 + first * second + second**2, rel=1e-9)
+    assert slopes.endpoint_bound < found.worst <= 3.0
+    assert "a search over pairs found a slope of" in checked.statement
+    assert f"pairs above {slopes.endpoint_bound:.3g}" in checked.summary_table()
+
+
+def test_a_search_over_pairs_needs_the_names_a_sensitivity_study_had():
+    problem = _cubic_problem()
+    slopes = assay.sensitivity(
+        problem, problem.design, key=jax.random.key(1), vary=["a"], nominal={"u": 0.5}, **SMALL
+    )
+    with pytest.raises(ValueError, match=r"nominal values are needed .* missing \['u'\]"):
+        assay.challenge(problem, problem.design, slopes, key=jax.random.key(2))
 
 
 def test_the_command_challenges_and_saves_the_outcome(tmp_path, capsys):
@@ -86,3 +133,48 @@ def test_the_command_challenges_and_saves_the_outcome(tmp_path, capsys):
     # point to search above.
     assert record["prob_bounded"] < record["confidence"] and record["challenge"] is None
     assert "--challenge: the certificate states no end point; nothing to challenge" in printed
+
+
+ONE_NAME_CASES = """
+import jax.numpy as jnp
+import numpyro.distributions as dist
+
+import assay
+
+
+def bounded():
+    return assay.DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"u": dist.Uniform(0.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["u"],
+        cost=lambda x: x,
+    )
+
+
+def cubic():
+    return assay.DesignProblem(
+        jnp.array([1.0]),
+        exogenous={"a": dist.Uniform(-1.0, 1.0)},
+        simulate=lambda theta, phi: theta[0] * phi["a"] ** 3,
+        cost=lambda x: x,
+    )
+"""
+
+
+@pytest.mark.parametrize(("command", "factory"), [("certify", "bounded"), ("sensitivity", "cubic")])
+def test_the_commands_challenge_a_stated_end_point(tmp_path, capsys, command, factory):
+    path = tmp_path / "cases.py"
+    path.write_text(ONE_NAME_CASES)
+    out = tmp_path / "certificate"
+    sizes = ["--blocks", "50", "--block-size", "20", "--holdout", "10"]
+    arguments = [command, f"{path}:{factory}", *sizes, "--challenge", "--quiet"]
+    assert main([*arguments, "--out", str(out)]) == 0
+    kind = "worst-case" if command == "certify" else "sensitivity"
+    record = json.loads((out / f"certificate-{kind}.json").read_text())
+    assert record["prob_bounded"] >= record["confidence"]
+    found = record["challenge"]
+    assert found["threshold"] == record["endpoint_bound"] and found["simulations"] > 0
+    if command == "certify":  # u's end point, 1, is below the stated one: no run above it
+        assert record["endpoint_bound"] >= 1.0 and not found["refuted"]
+    printed = capsys.readouterr().out
+    assert "end point challenged" in printed

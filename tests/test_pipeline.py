@@ -358,6 +358,8 @@ def no_optimization(monkeypatch):
         (dict(seed=2**63), "seed must be an integer in [0, 2**63)"),
         (dict(options={"target": [1.0]}), "options must be a table of the case's factory"),
         (dict(case=""), "case must be a built-in case name or path/to/file.py:factory"),
+        (dict(falsify=float("inf")), "falsify must be a finite threshold of the certified"),
+        (dict(challenge="yes"), "challenge must be true or false"),
     ],
 )
 def test_a_run_config_refuses_a_bad_value_naming_it(settings, message):

@@ -170,6 +170,8 @@ RUN_SETTINGS = (
     "fit",
     "threshold",
     "spec",
+    "challenge",
+    "falsify",
 )
 """The `RunConfig` fields that `run` and `ablate` take as options. Their parsers default them to
 None, so that a setting given on the command line is told apart from one left out: left out, it

@@ -134,12 +134,24 @@ def command_run(args: argparse.Namespace) -> int:
     if summary.get("candidates"):
         print_candidates(summary["candidates"], metric)
     timings = summary["timings"]
+    extra = "".join(
+        f", {stage} {timings[stage]:.1f} s"
+        for stage in ("challenge", "failure")
+        if stage in timings
+    )
     print(
         f"times: compile {timings['compile']:.1f} s, optimize {timings['optimize']:.1f} s "
-        f"(compile included), certify {timings['certify']:.1f} s"
+        f"(compile included), certify {timings['certify']:.1f} s{extra}"
     )
     print_design(problem, problem.design, load_design(out / "design.json", problem), out)
     print(summary["statements"]["optimized"])
+    failure = summary.get("failure")
+    if failure is not None:
+        print(
+            f"failure rate ({metric} > {failure['threshold']:g}): {failure['estimate']:.3g}, "
+            f"95% interval [{failure['lower']:.3g}, {failure['upper']:.3g}]; "
+            f"{failure['modes']} failure modes (report: How it fails)"
+        )
     print(f"wrote {out}/")
     return 0
 
@@ -262,12 +274,16 @@ def _certify_common(args: argparse.Namespace, kind: str) -> int:
     if extra:
         provenance = {**certificate.provenance, **extra}
         certificate = dataclasses.replace(certificate, provenance=provenance)
-    if getattr(args, "challenge", False):
+    if args.challenge:
         if certificate.credibly_bounded:
             from assay.failure import challenge
 
             certificate = challenge(
-                problem, design, certificate, key=_keys.challenge_key(args.seed)
+                problem,
+                design,
+                certificate,
+                key=_keys.challenge_key(args.seed),
+                nominal=chosen.nominal if chosen is not None else None,
             )
         else:
             print("--challenge: the certificate states no end point; nothing to challenge")
@@ -338,14 +354,8 @@ def command_failure_probability(args: argparse.Namespace) -> int:
     return 0
 
 
-FAILING_DRAWS = ("values", "log_prior", "labels")
-"""The per-draw arrays of `FailureModes` that `assay falsify` writes to failing_draws.npz
-beside each exogenous name (as `exogenous.NAME`), and leaves out of failure_modes.json."""
-
-
 def command_falsify(args: argparse.Namespace) -> int:
     """`assay falsify`: failures of a design that are likely under the prior, by mode."""
-    from assay._io import atomic_write_json, atomic_write_npz
     from assay.failure import falsify
     from assay.run_settings import check_output
 
@@ -353,13 +363,7 @@ def command_falsify(args: argparse.Namespace) -> int:
     out = check_output(args.out)
     found = falsify(problem, design, **failure, chains=args.chains, steps=args.steps)
     metric = failure["metric"]
-    record = found.to_dict()
-    arrays = {f"exogenous.{name}": value for name, value in found.exogenous.items()}
-    arrays.update({name: getattr(found, name) for name in FAILING_DRAWS})
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_npz(out / "failing_draws.npz", **arrays)
-    summary = {k: v for k, v in record.items() if k not in ("exogenous", *FAILING_DRAWS)}
-    atomic_write_json(out / "failure_modes.json", summary)
+    found.save(out)
     rate = 1000.0 * found.failures / found.simulations
     print(
         f"{found.failures} failures of {failure['metric']} > {args.threshold:g} in "

@@ -15,7 +15,8 @@ certificates' draws.
 the same seed, so their optimizations of one problem start from the same sample set.
 
 `assay failure-probability --seed s` draws from `failure_key(s)`, apart from every stage of a
-run; `assay certify --challenge` searches above the end point from `challenge_key(s)`.
+run; `assay run` and `assay certify --challenge` search above an end point from
+`challenge_key(s)`.
 
 `assay coverage` studies synthetic parents, not a run: parent `i` of `PARENTS` with seed `s`
 draws from `fold_in(key(s), i)` (`coverage_key`). Parent `i`'s key is then a run's stage `i`
@@ -164,7 +165,7 @@ def failure_key(seed: int) -> jax.Array:
 
 
 def challenge_key(seed: int) -> jax.Array:
-    """The key of the search that `assay certify --challenge` runs against the end point.
+    """The key of the search that `assay run` and `--challenge` run against an end point.
 
     Example:
         >>> key_words(challenge_key(0)) != key_words(failure_key(0))

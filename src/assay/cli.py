@@ -276,6 +276,21 @@ def build_parser() -> argparse.ArgumentParser:
                 "blocks each (fewer with fewer --blocks) and keep the lowest bound, then "
                 "certify it in full; M <= --starts (1: the best by objective)",
             )
+            sub.add_argument(
+                "--challenge",
+                action=argparse.BooleanOptionalAction,
+                help="search for runs above the optimized design's end point, and for pairs "
+                "above the sensitivity certificate's, where they state one (default: on; "
+                "--no-challenge skips it)",
+            )
+            sub.add_argument(
+                "--falsify",
+                type=float,
+                metavar="T",
+                help="study how the optimized design fails above T (the certified metric): "
+                "failure rate over 100,000 runs with an exact interval, failure modes, failing "
+                "draws against the prior; the report's section 'How it fails'",
+            )
         _add_sampling_options(sub)
         sub.add_argument("--fit", choices=FIT_METHODS, default="mle", help=_FIT_HELP)
         sub.add_argument("--metric", help=_METRIC_HELP)
@@ -312,14 +327,13 @@ def build_parser() -> argparse.ArgumentParser:
             "options, the design, metric, seed, block size and precision: another design gets "
             "another folder, the same command resumes in its own)",
         )
-        if name == "certify":
-            sub.add_argument(
-                "--challenge",
-                action="store_true",
-                help="search for runs above the certificate's end point (32 MALA chains of "
-                "400 steps, from the seed's own key); one found refutes the end point, and "
-                "the certificate says so",
-            )
+        sub.add_argument(
+            "--challenge",
+            action="store_true",
+            help="search for runs (pairs of runs, for a sensitivity certificate) above the "
+            "certificate's end point (32 MALA chains of 400 steps, from the seed's own key); "
+            "one found refutes the end point, and the certificate says so",
+        )
         if name == "sensitivity":
             sub.add_argument(
                 "--vary",

@@ -10,8 +10,12 @@ its other commands), the problem, the metric and the run directory in `RunConfig
 which `run` and `ablate` call first, so a refused run writes nothing. A setting that is not
 allowed raises `SettingError`, a `ValueError` that names the setting and what it allows.
 
-Once its certificates are saved, a run writes its worst runs and figures
-(`assay.run_figures`) and its report.
+The optimized design's certificate and the sensitivity certificate, where they state an end
+point, are challenged by a failure-mode search above it (`assay.challenge`, on
+`challenge_key(seed)`; over pairs of runs for the sensitivity) unless `RunConfig.challenge` is
+false. With `RunConfig.falsify = T`, the run also studies how the optimized design fails above
+T (`assay.run_failure`). Once its certificates are saved, a run writes its worst runs and
+figures (`assay.run_figures`) and its report.
 """
 
 from __future__ import annotations
@@ -36,10 +40,12 @@ from assay.candidates import (
     winning_result,
 )
 from assay.certify.certificate import Certificate, certify, sensitivity
+from assay.failure import challenge
 from assay.optimize import OptimizeResult, Status, held_out_figures, optimize
 from assay.problem import DesignProblem
 from assay.report.html import write_report
 from assay.run_config import RunConfig, certificate_options
+from assay.run_failure import write_failure
 from assay.run_figures import ROBUSTNESS_RUNS, WORST_RUNS, write_figures, write_worst_runs
 from assay.run_settings import SettingError, check_output, check_settings
 from assay.runs import write_optimization
@@ -70,7 +76,8 @@ def run(
 
     The directory gets `config.toml`, `design.json`, `history.csv`, `optimize.json`,
     `certificate-initial.json`, `certificate-optimized.json`, `summary.json` (with the design's
-    entry names), `worst_runs.json` (`write_worst_runs`), figures and `report.html`. Every
+    entry names), `worst_runs.json` (`write_worst_runs`), figures and `report.html`; with
+    `config.falsify`, `failure.json` and `failure/` (`assay.run_failure.write_failure`). Every
     stage saves as it goes (the optimizer's checkpoint, the block maxima), so running again with
     the same directory resumes an interrupted run.
 
@@ -91,8 +98,10 @@ def run(
 
     Returns:
         The summary: `initial` and `optimized` (mean, variance, bound), `improvement` (initial
-        bound / optimized bound), `candidates` and `timings` (compile, optimize, certify, in
-        seconds; certify includes the screening).
+        bound / optimized bound), `candidates`, `failure` (with `falsify`: the threshold, the
+        failure rate's estimate, lower and upper ends, and the modes found) and `timings`
+        (compile, optimize and certify, which includes the screening; challenge and failure
+        where they ran; in seconds).
     """
     out = Path(out)
     problem = config.validate(out)
@@ -117,6 +126,7 @@ def run(
     )
 
     started = time.perf_counter()
+    timings: dict[str, float] = {}  # of the stages beyond certification, where they run
     # What every certificate of the run shares: sizes, fit, precision and where blocks run.
     common: dict[str, Any] = dict(
         metric=metric,
@@ -142,6 +152,17 @@ def run(
             threshold=config.threshold,
             **common,
         )
+        if (
+            label == "optimized"
+            and config.challenge
+            and _challengeable(problem, certificates[label])
+        ):
+            logger.info("challenging the optimized design's end point with a failure search")
+            searching = time.perf_counter()
+            certificates[label] = challenge(
+                problem, design, certificates[label], key=_keys.challenge_key(config.seed)
+            )
+            timings["challenge"] = time.perf_counter() - searching
         certificates[label].save(out / f"certificate-{label}.json")
     study = config.sensitivity_study()
     if study is not None:
@@ -156,12 +177,33 @@ def run(
             progress=stage_progress(progress, "sensitivity"),
             **common,
         )
+        if config.challenge and _challengeable(problem, certificates["sensitivity"]):
+            logger.info("challenging the sensitivity end point with a search over pairs")
+            searching = time.perf_counter()
+            certificates["sensitivity"] = challenge(
+                problem,
+                result.design,
+                certificates["sensitivity"],
+                key=_keys.challenge_key(config.seed),
+                nominal=study.nominal,
+            )
+            timings["challenge"] = timings.get("challenge", 0.0) + time.perf_counter() - searching
         certificates["sensitivity"].save(out / "certificate-sensitivity.json")
-    certify_time = time.perf_counter() - started
+    certify_time = time.perf_counter() - started - timings.get("challenge", 0.0)
 
     summary = _summary(config, result, certificates, metric, certify_time)
+    summary["timings"].update(timings)
     summary["design_names"] = list(problem.entry_names)
     summary["candidates"] = candidates
+    if config.falsify is not None:
+        started = time.perf_counter()
+        failure = write_failure(config, problem, result.design, out)
+        summary["failure"] = {
+            "threshold": failure["threshold"],
+            **{k: failure["probability"][k] for k in ("estimate", "lower", "upper")},
+            "modes": len(failure["search"]["modes"]),
+        }
+        summary["timings"]["failure"] = time.perf_counter() - started
     atomic_write_json(out / "summary.json", summary)
     designs = {"initial": problem.design, "optimized": result.design}
     write_worst_runs(config, problem, {**designs, "sensitivity": result.design}, out)
@@ -258,6 +300,7 @@ def _summary(
             else {}
         ),
         "statements": {label: c.statement for label, c in certificates.items()},
+        "challenge": _challenge_summary(certificates["optimized"]),
         "optimization": {
             "status": result.status,
             "iterations": result.iterations,
@@ -270,3 +313,28 @@ def _summary(
         },
         "provenance": {"versions": versions(), "time": now()},
     }
+
+
+def _challenge_summary(certificate: Certificate) -> dict[str, Any] | None:
+    """What the search above the optimized design's end point found (None: not challenged)."""
+    found = certificate.challenge
+    if found is None:
+        return None
+    record = found.to_dict()
+    return {k: v for k, v in record.items() if k != "worst_draw"}
+
+
+def _challengeable(problem: DesignProblem, certificate: Certificate) -> bool:
+    """Whether `challenge` can search above the certificate's end point: it states one, and the
+    problem's names have laws of their own (a joint `sampler` has no density to search)."""
+    if not certificate.credibly_bounded or certificate.endpoint_bound is None:
+        return False
+    if problem.sampler is not None:
+        logger.warning(
+            "the %s certificate's end point is not challenged: %s draws its exogenous names "
+            "jointly (a sampler), and a failure search needs each name's own law",
+            certificate.kind,
+            problem.name,
+        )
+        return False
+    return True

@@ -68,6 +68,12 @@ class RunConfig:
         spec: an STL requirement on the case's signals (`assay.stl` text, `Case.signals`):
             the problem's metric "requirement" becomes its violation (the negative
             robustness), and the run certifies it unless `metric` names another.
+        challenge: search for runs of the optimized design above its certificate's end point,
+            and for pairs above the sensitivity certificate's (`assay.challenge`), where they
+            state one.
+        falsify: a threshold of the certified metric: the run then studies how the optimized
+            design fails above it (`assay.run_failure`: its failure rate with an exact
+            interval, the failure modes, the failing draws against the prior). None: no study.
     """
 
     case: str = "agv"
@@ -91,6 +97,8 @@ class RunConfig:
     confidence: float = 0.97
     threshold: float | None = None
     spec: str | None = None
+    challenge: bool = True
+    falsify: float | None = None
 
     def __post_init__(self) -> None:
         check_settings(**self.settings())
@@ -113,7 +121,8 @@ class RunConfig:
         before they write anything, so a refused run leaves no files behind.
 
         Raises:
-            SettingError: the metric, the method or `out` is not allowed.
+            SettingError: the metric, the method, `falsify` (on a problem whose names are
+                drawn jointly) or `out` is not allowed.
             ValueError: the case or its options are not, or the precision cannot run here
                 (double precision without JAX's 64-bit mode).
 
@@ -127,7 +136,9 @@ class RunConfig:
             metric must be a metric of toy: ['cost', 'peak'], got 'speed'
         """
         problem = self.problem()
-        check_settings(problem, metric=self.metric, method=self.method, risk=self.risk)
+        check_settings(
+            problem, metric=self.metric, method=self.method, risk=self.risk, falsify=self.falsify
+        )
         certified_metric(self.case, self.metric, problem, requirement=self.spec)
         check_precision(self.precision, problem.design)
         if out is not None:
@@ -169,11 +180,20 @@ class RunConfig:
             raise ValueError(
                 f"{path} is not a configuration assay wrote; delete it or choose another --out"
             ) from None
+        # A setting added after the file was written reads as its default there.
+        defaults = {
+            field.name: field.default
+            for field in dataclasses.fields(self)
+            if field.default is not dataclasses.MISSING
+        }
+        before = {name: before.get(name, defaults.get(name)) for name in [*before, *after]}
         differing = [
             f"{name} {_described(before.get(name))}, not {_described(after.get(name))}"
             for name in dict.fromkeys([*before, *after])
             if before.get(name) != after.get(name)
         ]
+        if not differing:
+            return
         raise ValueError(
             f"{path} holds {what} of another configuration ({'; '.join(differing)}); delete it "
             "or choose another --out"

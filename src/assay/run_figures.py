@@ -24,7 +24,7 @@ from assay.problem import DesignProblem
 from assay.run_config import RunConfig
 from assay.stl import Requirement
 
-__all__ = ["ROBUSTNESS_RUNS", "WORST_RUNS", "write_figures", "write_worst_runs"]
+__all__ = ["ROBUSTNESS_RUNS", "WORST_RUNS", "hook_options", "write_figures", "write_worst_runs"]
 
 logger = logging.getLogger(__name__)
 
@@ -46,9 +46,11 @@ def write_worst_runs(
     (one run's draws, without a batch axis, to a matplotlib Figure; it gets the case options
     it names), `worst_runs/LABEL-RANK.png` for each worst run of a worst-case certificate
     (rank 1 is the worst; a sensitivity certificate's worst runs are pairs, which the hook
-    does not draw). A certificate whose worst runs cannot be found (its store is gone, or
-    re-simulating does not give its maxima: blocks run on another platform, say) gets
-    `{"error": reason}` instead, and a warning is logged; the run goes on.
+    does not draw), and `worst_runs/LABEL-challenge.png` (`"challenge_figure"`) of the run
+    that refuted the certificate's end point, when its challenge found one. A certificate
+    whose worst runs cannot be found (its store is gone, or re-simulating does not give its
+    maxima: blocks run on another platform, say) gets `{"error": reason}` instead, and a
+    warning is logged; the run goes on.
 
     Returns:
         The path of `worst_runs.json`.
@@ -105,13 +107,21 @@ def write_worst_runs(
             (out / "worst_runs").mkdir(exist_ok=True)
             for rank in range(1, worst.count + 1):
                 figure = hook(
-                    problem, design, worst.draws(rank - 1), **_options_taken(hook, config.options)
+                    problem, design, worst.draws(rank - 1), **hook_options(hook, config.options)
                 )
                 name = f"worst_runs/{label}-{rank}.png"
                 figure.savefig(out / name, dpi=110, bbox_inches="tight")
                 plt.close(figure)
                 names.append(name)
         record[label] = {**worst.to_dict(), "figures": names}
+        found = certificate.challenge
+        if hook is not None and found is not None and found.refuted and worst.kind == "worst-case":
+            (out / "worst_runs").mkdir(exist_ok=True)
+            figure = hook(problem, design, found.worst_draw, **hook_options(hook, config.options))
+            name = f"worst_runs/{label}-challenge.png"
+            figure.savefig(out / name, dpi=110, bbox_inches="tight")
+            plt.close(figure)
+            record[label]["challenge_figure"] = name
     atomic_write_json(out / "worst_runs.json", record)
     return out / "worst_runs.json"
 
@@ -160,7 +170,7 @@ def write_figures(
     hook = load_case(config.case).figures
     if hook is not None:
         key = _keys.figures_key(config.seed)
-        figures.update(hook(problem, designs, key, **_options_taken(hook, config.options)))
+        figures.update(hook(problem, designs, key, **hook_options(hook, config.options)))
     for name, figure in figures.items():
         path = folder / name
         figure.savefig(path, dpi=120, bbox_inches="tight")
@@ -169,7 +179,7 @@ def write_figures(
     return written
 
 
-def _options_taken(function: Callable[..., Any], options: dict[str, Any]) -> dict[str, Any]:
+def hook_options(function: Callable[..., Any], options: dict[str, Any]) -> dict[str, Any]:
     """The case options a hook names (a figures hook takes the ones it needs, e.g. the variant)."""
     parameters = inspect.signature(function).parameters
     if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):

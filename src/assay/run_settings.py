@@ -145,6 +145,14 @@ _SETTINGS: dict[str, tuple[Callable[[Any], bool], str]] = {
         "an STL requirement on the case's signals, e.g. "
         '"G(clearance > 0) & F(goal_distance < 0.5)"',
     ),
+    "challenge": (
+        lambda v: isinstance(v, bool),
+        "true or false (search for runs above the optimized design's end point)",
+    ),
+    "falsify": (
+        lambda v: v is None or _number(v),
+        "a finite threshold of the certified metric (left out: no failure study)",
+    ),
 }
 
 
@@ -231,6 +239,14 @@ def check_settings(problem: DesignProblem | None = None, /, **settings: Any) -> 
     if metric is not None and metric not in problem.metric_functions:
         raise SettingError(
             "metric", metric, f"a metric of {problem.name}: {sorted(problem.metric_functions)}"
+        )
+    if settings.get("falsify") is not None and problem.sampler is not None:
+        raise SettingError(
+            "falsify",
+            settings["falsify"],
+            "left out for this problem",
+            f"{problem.name} draws its exogenous names jointly (a sampler), and a failure search "
+            "needs each name's own law",
         )
     method = settings.get("method")
     if method is not None and problem.constraints is not None and method not in CONSTRAINED_METHODS:

@@ -289,34 +289,12 @@ def test_worst_pairs_of_a_sensitivity_certificate(run_dir, tmp_path):
     assert f"{worst.pair_values[0, 1]:.3g}" in table
 
 
-RUN_FIGURE_CASE = """
-from matplotlib.figure import Figure
-
-from assay.cases import Case, toy
-
-
-def make():
-    return toy.problem()
-
-
-def run_figure(problem, design, exogenous):
-    figure = Figure(figsize=(3, 2))
-    figure.add_subplot().plot(exogenous["noise"])
-    return figure
-
-
-CASE = Case(make, run_figure=run_figure)
-"""
-
-
-def test_worst_run_figures_from_the_case_hook(run_dir, tmp_path):
+def test_worst_run_figures_from_the_case_hook(run_dir, tmp_path, toy_with_runs):
     from assay.cases import load_problem
     from assay.pipeline import write_worst_runs
 
-    case = tmp_path / "toy_with_runs.py"
-    case.write_text(RUN_FIGURE_CASE)
     copy = _copy(run_dir, tmp_path)
-    config = RunConfig(**{**SMALL, "case": f"{case}:make"})
+    config = RunConfig(**{**SMALL, "case": toy_with_runs})
     problem = load_problem(config.case)
     designs = {"initial": problem.design, "optimized": problem.design}  # the optimized is not
     write_worst_runs(config, problem, designs, copy)
@@ -334,6 +312,35 @@ def test_worst_run_figures_from_the_case_hook(run_dir, tmp_path):
     assert len(re.findall(r"<img ", initial)) == len(re.findall(r"<img ", optimized)) + 5
     assert f"worst run 1: block {record['initial']['blocks'][0]}, run " in initial
     assert "The worst runs were not found" in optimized
+
+
+def test_the_run_that_refutes_an_end_point_is_drawn_and_shown(run_dir, tmp_path, toy_with_runs):
+    import dataclasses
+
+    import jax
+
+    from assay.cases import load_problem
+    from assay.certify.certificate import Certificate
+    from assay.certify.challenged import Challenge
+    from assay.pipeline import write_worst_runs
+
+    copy = _copy(run_dir, tmp_path)
+    config = RunConfig(**{**SMALL, "case": toy_with_runs})
+    problem = load_problem(config.case)
+    path = copy / "certificate-initial.json"
+    phis = problem.sample_exogenous(jax.random.key(5), 1)
+    draw = {name: np.asarray(value[0]) for name, value in phis.items()}
+    found = Challenge(0.5, "mala", 4, 10, 40, 3, True, 0.75, -20.0, draw)
+    dataclasses.replace(Certificate.load(path), challenge=found).save(path)
+    write_worst_runs(config, problem, {"initial": problem.design}, copy)
+    record = json.loads((copy / "worst_runs.json").read_text())["initial"]
+    assert record["challenge_figure"] == "worst_runs/initial-challenge.png"
+    assert (copy / "worst_runs" / "initial-challenge.png").read_bytes()[:4] == b"\x89PNG"
+    initial = _article(render_report(copy), "initial")
+    caption = "the run that refutes the end point: cost = 0.75 above 0.5, found by the mala search"
+    assert caption in initial
+    before = _article(render_report(run_dir), "initial")  # the toy case draws no runs
+    assert len(re.findall(r"<img ", initial)) == len(re.findall(r"<img ", before)) + 5 + 1
 
 
 def test_numbers_have_three_significant_digits(report):
@@ -461,3 +468,25 @@ def test_browser_screenshot_is_not_blank(report, tmp_path):
     ink = np.any(pixels < 0.8, axis=-1)  # anything clearly darker than the near-white page
     assert 0.01 < ink.mean() < 0.6
     assert ink[:300].any() and ink[1500:].any()  # the page is drawn top to bottom
+
+
+def test_a_variance_the_design_does_not_move_is_drawn():
+    from assay.report._sections import _history_png
+
+    # Two variances a rounding error apart: no log axis can span them.
+    variance = np.array([0.07391645312945004, 0.07391645312945005])
+    history = {
+        "iteration": np.array([1.0, 2.0]),
+        "objective": np.array([0.54, 0.53]),
+        "mean": np.array([0.53, 0.52]),
+        "variance": variance,
+    }
+    assert _history_png(history, {}, None)[:4] == b"\x89PNG"
+
+
+def test_an_incomplete_failure_record_is_named_not_fatal(run_dir, tmp_path):
+    copy = _copy(run_dir, tmp_path)
+    (copy / "failure.json").write_text(json.dumps({"metric": "cost", "threshold": 1.0}))
+    text = render_report(copy)
+    section = text[text.index('<section id="failure">') :]
+    assert "failure.json is incomplete: KeyError(&#x27;probability&#x27;)" in section

@@ -14,6 +14,7 @@ import numpy as np
 from jaxtyping import Float
 
 from assay.certify.records import Record
+from assay.certify.statement import _number
 
 __all__ = ["Challenge"]
 
@@ -30,9 +31,12 @@ class Challenge(Record):
         simulations: the simulations it ran.
         found: the distinct draws it found whose metric is above `threshold`.
         refuted: whether it found any: the end point is then refuted.
-        worst: the largest metric value found (NaN when none).
+        worst: the largest metric value found, a slope for a sensitivity certificate (NaN
+            when none).
         worst_log_prior: that draw's log prior density (NaN when none).
-        worst_draw: that draw's exogenous parameters by name (empty when none).
+        worst_draw: that draw's exogenous parameters by name (empty when none); a pair's
+            names each varied name twice, `NAME/1` and `NAME/2`
+            (`assay.failure.pairs.pair_problem`).
 
     Example:
         >>> challenge = Challenge(0.44, "mala", 32, 400, 13000, 0, False, float("nan"),
@@ -51,3 +55,24 @@ class Challenge(Record):
     worst: float
     worst_log_prior: float
     worst_draw: dict[str, Float[np.ndarray, "..."]]
+
+    def sentence(self, units: str = "runs") -> str:
+        """What the search found, in a line (the certificate's summary and report show it);
+        `units` names what it searched: "runs", or "pairs" for a sensitivity certificate.
+
+        Example:
+            >>> found = Challenge(0.44, "mala", 32, 400, 13000, 2, True, 0.47, -190.0, {})
+            >>> print(found.sentence().replace("; ", ";\\n"))
+            REFUTED: 2 runs above 0.44, the worst at 0.47 (log prior density -190;
+            mala, 32 chains x 400 steps, 13,000 simulations)
+        """
+        search = (
+            f"{self.method}, {self.chains} chains x {self.steps} steps, "
+            f"{self.simulations:,} simulations"
+        )
+        if not self.refuted:
+            return f"no run above {_number(self.threshold)} found ({search})"
+        return (
+            f"REFUTED: {self.found:,} {units} above {_number(self.threshold)}, the worst at "
+            f"{_number(self.worst)} (log prior density {self.worst_log_prior:.4g}; {search})"
+        )

@@ -306,7 +306,8 @@ class Certificate:
             units = "pairs" if self.kind == "sensitivity" else "runs"
             rows.append(("runs above threshold", self.exceedances.sentence(units)))
         if self.challenge is not None:
-            rows.append(("end point challenged", _challenge_text(self.challenge)))
+            units = "pairs" if self.kind == "sensitivity" else "runs"
+            rows.append(("end point challenged", self.challenge.sentence(units)))
         if self.soundness is not None:
             for row in _soundness_rows(self.soundness):
                 rows.append(
@@ -321,21 +322,6 @@ class Certificate:
         width = max(len(name) for name, _ in rows)
         lines = [f"{name:<{width}}  {value}" for name, value in rows]
         return "\n".join([*lines, "", self.statement])
-
-
-def _challenge_text(challenge: Challenge) -> str:
-    """What a challenge of the end point found, in a line."""
-    search = (
-        f"{challenge.method}, {challenge.chains} chains x {challenge.steps} steps, "
-        f"{challenge.simulations:,} simulations"
-    )
-    if not challenge.refuted:
-        return f"no run above {_number(challenge.threshold)} found ({search})"
-    return (
-        f"REFUTED: {challenge.found:,} runs above {_number(challenge.threshold)}, the worst at "
-        f"{_number(challenge.worst)} (log prior density {challenge.worst_log_prior:.4g}; "
-        f"{search})"
-    )
 
 
 def _optional_float(value: Any) -> float | None:

@@ -105,13 +105,22 @@ def statement(certificate: Certificate, warnings: Sequence[str] = ()) -> str:
         finite_end = endpoint_bound is not None and math.isfinite(endpoint_bound)
         if prob_bounded >= confidence and finite_end:
             assert endpoint_bound is not None
-            if kind == "sensitivity":
+            refuted = certificate.challenge is not None and certificate.challenge.refuted
+            if kind == "sensitivity" and refuted:
+                assert certificate.challenge is not None
+                notes.append(
+                    f"the fitted slope distribution's upper end point would be at most "
+                    f"{_number(endpoint_bound)}, but a search over pairs found a slope of "
+                    f"{_number(certificate.challenge.worst)}: the end point is refuted"
+                )
+            elif kind == "sensitivity":
                 notes.append(
                     f"the fitted slope distribution's upper end point is at most "
                     f"{_number(endpoint_bound)}: a model extrapolation, not a proof that "
                     f"{metric}∘S is Lipschitz in {_names(vary or ())} with that constant"
                 )
-            elif certificate.challenge is not None and certificate.challenge.refuted:
+            elif refuted:
+                assert certificate.challenge is not None
                 notes.append(
                     f"the fitted distribution's upper end point would be at most "
                     f"{_number(endpoint_bound)}, but a search found a run at "

@@ -7,12 +7,19 @@ certified design with the end point as the threshold; a run above it refutes the
 and the certificate says so in its statement, its summary and its `challenge` field (a
 `assay.certify.challenged.Challenge`). The worst run found is kept with its exogenous draw and
 its prior density, so that it can be simulated again (`problem.simulate(design, draw)`).
+
+A sensitivity certificate's end point bounds the slope |J(φ1) - J(φ2)| / ||φ1 - φ2|| of pairs
+of runs: the search then runs over pairs, on `assay.failure.pairs.pair_problem`, whose runs are
+pairs and whose metric is their slope; the worst pair's draw names each varied name twice
+(`NAME/1`, `NAME/2`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -21,6 +28,7 @@ from assay.certify.challenged import Challenge
 from assay.certify.result import Certificate
 from assay.certify.statement import statement
 from assay.failure.falsify import falsify
+from assay.failure.pairs import SLOPE, pair_problem
 from assay.fingerprint import design_hash
 from assay.problem import DesignProblem
 
@@ -36,6 +44,7 @@ def challenge(
     method: str = "mala",
     chains: int = 32,
     steps: int = 400,
+    nominal: Mapping[str, Any] | None = None,
 ) -> Certificate:
     """Search for runs of `design` above `certificate`'s end point; the certificate with the
     outcome in its `challenge` field and its statement.
@@ -43,18 +52,22 @@ def challenge(
     Args:
         problem: the design problem the certificate is of.
         design: the certified design (checked against the certificate's design hash).
-        certificate: a worst-case certificate that states an end point (`credibly_bounded`).
+        certificate: a certificate that states an end point (`credibly_bounded`): of the
+            metric for a worst-case certificate, of the slope for a sensitivity one.
         key: the search's key.
         method, chains, steps: the search's (`falsify`): `"mala"`, `"hmc"`, `"rmh"` or
             `"random"`.
+        nominal: for a sensitivity certificate, the values of the names that are neither
+            varied nor frozen, as given to `assay.sensitivity`.
 
     Returns:
         The certificate, with `challenge` set and, when a run above the end point was found,
         a statement that says the end point is refuted.
 
     Raises:
-        ValueError: a sensitivity certificate, a certificate that states no end point, a
-            design that is not the certified one, or an invalid search option.
+        ValueError: a certificate that states no end point, a design that is not the
+            certified one, `nominal` that does not complete a sensitivity certificate's
+            names, or an invalid search option.
 
     Example:
         >>> bounded = assay.DesignProblem(
@@ -69,12 +82,6 @@ def challenge(
         >>> checked.challenge.refuted  # no run is above 1
         False
     """
-    if certificate.kind != "worst-case":
-        raise ValueError(
-            "challenge searches for runs above a worst-case certificate's end point; a "
-            "sensitivity certificate's Lipschitz constant (a search over pairs of runs) "
-            "cannot be challenged yet"
-        )
     if not certificate.credibly_bounded or certificate.endpoint_bound is None:
         raise ValueError(
             "the certificate states no end point (its fitted tail is not credibly bounded, "
@@ -88,11 +95,15 @@ def challenge(
             "design_hash); pass the design the certificate was made for"
         )
     threshold = float(certificate.endpoint_bound)
+    searched, metric = problem, certificate.metric
+    if certificate.kind == "sensitivity":
+        searched = pair_problem(problem, certificate.metric, certificate.vary, nominal)
+        metric = SLOPE
     found = falsify(
-        problem,
+        searched,
         design,
         key=key,
-        metric=certificate.metric,
+        metric=metric,
         threshold=threshold,
         method=method,
         chains=chains,

@@ -11,13 +11,19 @@ representative, the most likely failure of its cluster.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from jaxtyping import Float, Int
 
+from assay._io import atomic_write_json, atomic_write_npz
 from assay.certify.records import Record
 
-__all__ = ["FailureMode", "FailureModes", "leader_clusters", "split_rhat"]
+__all__ = ["FAILING_DRAWS", "FailureMode", "FailureModes", "leader_clusters", "split_rhat"]
+
+FAILING_DRAWS = ("values", "log_prior", "labels")
+"""The per-draw arrays that `FailureModes.save` writes to failing_draws.npz beside each
+exogenous name (as `exogenous.NAME`), and leaves out of failure_modes.json."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +111,20 @@ class FailureModes(Record):
     scale: float
     tau: float
     radius: float
+
+    def save(self, folder: str | Path) -> None:
+        """Write the search into `folder` (made if missing), each file atomically:
+        `failing_draws.npz` (each exogenous name as `exogenous.NAME`, and the `FAILING_DRAWS`)
+        and `failure_modes.json` (everything else, the modes' representative draws included).
+        """
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        arrays = {f"exogenous.{name}": value for name, value in self.exogenous.items()}
+        arrays.update({name: getattr(self, name) for name in FAILING_DRAWS})
+        atomic_write_npz(folder / "failing_draws.npz", **arrays)
+        record = self.to_dict()
+        summary = {k: v for k, v in record.items() if k not in ("exogenous", *FAILING_DRAWS)}
+        atomic_write_json(folder / "failure_modes.json", summary)
 
 
 def leader_clusters(

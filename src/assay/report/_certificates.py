@@ -50,6 +50,9 @@ def _certificate_block(run: _Run, label: str, certificate: Any) -> str:
         parts.append(
             _pairs([("runs above the threshold", certificate.exceedances.sentence(units))])
         )
+    if certificate.challenge is not None:
+        units = "pairs" if certificate.kind == "sensitivity" else "runs"
+        parts.append(_pairs([("end point challenged", certificate.challenge.sentence(units))]))
     parts.append(
         '<div class="gallery">'
         + _figure(_certificate_png(certificate), f"CDF of the {label} block maxima")

@@ -38,6 +38,7 @@ class _Run:
         self.summary = self._json("summary.json")
         self.ablation = self._json("ablation.json")
         self.worst = self._json("worst_runs.json")
+        self.failure = self._json("failure.json")
         self.history = self._history()
         self.certificates: dict[str, Certificate] = {}
         names = sorted(

@@ -303,7 +303,10 @@ def _history_png(
     top.set_ylabel("cost")
     top.legend(loc="upper right", fontsize="small")
     bottom.plot(iterations, series["variance"], marker=".", color="tab:green")
-    if np.all(series["variance"] > 0):
+    variance = series["variance"]
+    # Log scale where it can span the values: not over a range of a few rounding errors, which
+    # matplotlib cannot lay out on a log axis (a cost whose variance the design does not move).
+    if np.all(variance > 0) and np.ptp(np.log(variance)) > 1e-9:
         bottom.set_yscale("log")
     bottom.set_ylabel("variance of the cost")
     bottom.set_xlabel("iteration")

@@ -48,6 +48,17 @@ def _worst_runs(run: _Run, label: str, certificate: Any) -> list[str]:
                     f"{worst.runs[index]}, {worst.metric} = {_num(worst.values[index])}",
                 )
             )
+    challenged = record.get("challenge_figure")
+    found = certificate.challenge
+    shown = run.folder / "worst_runs" / Path(str(challenged)).name if challenged else None
+    if shown is not None and shown.is_file() and found is not None:
+        pictures.append(
+            _figure(
+                shown.read_bytes(),
+                f"the run that refutes the end point: {worst.metric} = {_num(found.worst)} "
+                f"above {_num(found.threshold)}, found by the {found.method} search",
+            )
+        )
     if pictures:
         parts.append('<div class="gallery">' + "".join(pictures) + "</div>")
     return parts

@@ -1,13 +1,14 @@
 """A run directory as one self-contained HTML page: `write_report(run_dir)` writes `report.html`.
 
 The page is built from the files a run saved (config.toml, design.json, history.csv,
-optimize.json, certificate-*.json, summary.json, worst_runs.json, ablation.json, figures/*.png,
-worst_runs/*.png) and runs no simulation. Figures are embedded as base64 PNG, so the file can
-be mailed or archived alone. Every piece of text from the run is escaped. When the case can be
-loaded (`load_problem`), the page also lists the design's bounds and structure, the exogenous
-distributions and the simulator and cost; a case that cannot be loaded is named with the
-reason, and the rest of the page is unchanged. Numbers are written as the certificate writes
-them (three significant digits), design entries by their names (`DesignProblem.entry_names`).
+optimize.json, certificate-*.json, summary.json, worst_runs.json, ablation.json, failure.json,
+figures/*.png, worst_runs/*.png, failure/*.png) and runs no simulation. Figures are embedded as
+base64 PNG, so the file can be mailed or archived alone. Every piece of text from the run is
+escaped. When the case can be loaded (`load_problem`), the page also lists the design's bounds
+and structure, the exogenous distributions and the simulator and cost; a case that cannot be
+loaded is named with the reason, and the rest of the page is unchanged. Numbers are written as
+the certificate writes them (three significant digits), design entries by their names
+(`DesignProblem.entry_names`).
 
 Opening the page with `?check` in its address (`report.html?check`) runs a small script that
 writes, into the element `#assay-check`, a JSON record of whether every image loaded and whether
@@ -20,6 +21,7 @@ import os
 from pathlib import Path
 
 from assay.report._certificates import _certificates_section
+from assay.report._failure import _failure_section
 from assay.report._markup import _e
 from assay.report._run_directory import _Run
 from assay.report._sections import (
@@ -96,6 +98,8 @@ def render_report(run_dir: str | os.PathLike[str], *, load_case: bool = True) ->
         ("figures", "Figures of the case", _figures_section(run)),
         ("certificates", "Certificates", _certificates_section(run)),
     ]
+    if (run.folder / "failure.json").is_file():
+        sections.append(("failure", "How it fails", _failure_section(run)))
     if run.ablation is not None:
         sections.append(("ablation", "Ablation", _ablation_section(run.ablation)))
     sections.append(("provenance", "Provenance", _provenance_section(run)))

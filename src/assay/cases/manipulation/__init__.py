@@ -45,7 +45,7 @@ import numpyro.distributions as dist
 
 from assay._types import Design, Exogenous, Key
 from assay.cases import Case, SensitivityStudy
-from assay.cases.manipulation.figures import figures, plot_push
+from assay.cases.manipulation.figures import figures, plot_push, run_figure
 from assay.cases.manipulation.metrics import cost, heading_error, position_error
 from assay.cases.manipulation.model import (
     BOX_SIDE,
@@ -94,6 +94,7 @@ __all__ = [
     "plot_push",
     "position_error",
     "problem",
+    "run_figure",
     "simulate",
     "step",
 ]
@@ -187,6 +188,7 @@ CASE = Case(
         },
     ),
     figures=figures,
+    run_figure=run_figure,
 )
 """The box-pushing case, as `assay run manipulation` and the other commands find it
 (`assay.cases.load_case`)."""

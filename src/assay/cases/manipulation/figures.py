@@ -6,14 +6,15 @@ from __future__ import annotations
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from assay._types import Design, Key
+from assay._types import Design, Exogenous, Key
 from assay.cases.manipulation.metrics import cost
 from assay.cases.manipulation.model import BOX_SIDE, ROBOT_RADIUS, PushTrace
 from assay.problem import DesignProblem
 
-__all__ = ["figures", "plot_push"]
+__all__ = ["figures", "plot_push", "run_figure"]
 
 
 def _box_corners(pose: np.ndarray) -> np.ndarray:
@@ -97,3 +98,32 @@ def figures(problem: DesignProblem, designs: dict[str, Design], key: Key) -> dic
     grid.suptitle(f"{label} design, random pushes")
     grid.tight_layout()
     return {"pushes.png": side, "pushes-grid.png": grid}
+
+
+def run_figure(problem: DesignProblem, design: Design, exogenous: Exogenous) -> Any:
+    """One push for given draws (the run pipeline draws a certificate's worst runs, the run that
+    refutes an end point and the failure modes' representatives with it).
+
+    Args:
+        problem: the box-pushing problem the design belongs to.
+        design: the design simulated.
+        exogenous: one run's draws, each name without a batch axis.
+
+    Returns:
+        A matplotlib Figure with one panel.
+
+    Example:
+        >>> from assay.cases.manipulation import problem
+        >>> p = problem()
+        >>> phi = {k: v[0] for k, v in p.sample_exogenous(jax.random.key(0), 1).items()}
+        >>> len(run_figure(p, p.design, phi).axes)
+        1
+    """
+    from matplotlib.figure import Figure
+
+    draws = {name: jnp.asarray(value) for name, value in exogenous.items()}
+    with jax.numpy_rank_promotion("allow"):
+        trace = problem.simulate(design, draws)
+    figure = Figure(figsize=(4.5, 4.5))
+    plot_push(figure.add_subplot(), trace, f"one push: cost {float(cost(trace)):.3g}")
+    return figure

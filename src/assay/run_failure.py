@@ -1,0 +1,121 @@
+"""How a run's optimized design fails: what `assay run --falsify T` adds to a run directory.
+
+`write_failure` studies the failures of the optimized design, runs whose certified metric is
+above the threshold T (`RunConfig.falsify`), with the two questions of `assay.failure`:
+
+- how likely a failure is: crude Monte Carlo over `FAILURE_RUNS` runs, with its exact
+  (Clopper-Pearson) 95% interval (`failure_probability(method="mc")`);
+- how the design fails: a failure-mode search (`falsify`, MALA with its default chains and
+  steps), whose failing draws and modes are saved in `failure/` (`FailureModes.save`).
+
+Both draw from `assay._keys.failure_key(seed)`, so `assay failure-probability CASE --design
+RUN/design.json --threshold T --simulations 100000 --seed s` and `assay falsify ...` with the
+same seed give the run's numbers again. The figures: the case's `run_figure` of each of the
+`MODES_DRAWN` most likely modes' representative draws (`failure/mode-K.png`), and the failing
+draws against `PRIOR_DRAWS` prior draws (from `figures_key(seed)`) for each exogenous quantity
+(`failure/draws.png`, `assay.report.failure_figures`). `failure.json` records it all for the
+report's section "How it fails".
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from assay import _keys
+from assay._io import atomic_write_json
+from assay._types import Design
+from assay.cases import load_case
+from assay.failure import failure_probability, falsify
+from assay.problem import DesignProblem
+from assay.run_config import RunConfig
+from assay.run_figures import hook_options
+
+__all__ = ["FAILURE_RUNS", "MODES_DRAWN", "PRIOR_DRAWS", "write_failure"]
+
+logger = logging.getLogger(__name__)
+
+FAILURE_RUNS = 100_000
+"""The crude Monte Carlo runs of the failure rate."""
+
+MODES_DRAWN = 4
+"""How many failure modes (the likeliest) get a figure of their representative run."""
+
+PRIOR_DRAWS = 4_000
+"""The prior draws that the failing draws are set against in failure/draws.png."""
+
+
+def write_failure(
+    config: RunConfig, problem: DesignProblem, design: Design, out: Path
+) -> dict[str, Any]:
+    """Study how `design` fails above `config.falsify` and write it into the run directory.
+
+    Writes `failure.json` (the threshold, the metric, the failure rate with its interval as
+    `FailureProbability.to_dict()`, the search's summary and modes, and the figures' files),
+    `failure/failing_draws.npz`, `failure/failure_modes.json` and the figures.
+
+    Returns:
+        What `failure.json` holds.
+
+    Raises:
+        ValueError: `config.falsify` is None, or a run's metric is not finite.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from assay.report.failure_figures import plot_failing_draws
+
+    if config.falsify is None:
+        raise ValueError("write_failure needs a threshold: set falsify in the run's config")
+    question: dict[str, Any] = dict(
+        key=_keys.failure_key(config.seed),
+        metric=config.certified_metric(),
+        threshold=float(config.falsify),
+    )
+    logger.info("how the optimized design fails: %s > %g", question["metric"], config.falsify)
+    rate = failure_probability(problem, design, **question, simulations=FAILURE_RUNS)
+    found = falsify(problem, design, **question)
+    folder = out / "failure"
+    found.save(folder)
+    figures: list[str] = []
+    hook = load_case(config.case).run_figure
+    if hook is not None:
+        for rank, mode in enumerate(found.modes[:MODES_DRAWN], start=1):
+            figure = hook(
+                problem, design, mode.representative, **hook_options(hook, config.options)
+            )
+            name = f"failure/mode-{rank}.png"
+            figure.savefig(out / name, dpi=110, bbox_inches="tight")
+            plt.close(figure)
+            figures.append(name)
+    draws_figure = None
+    varying = [name for name in problem.exogenous if name not in problem.frozen]
+    if found.failures and varying:
+        prior = problem.sample_exogenous(_keys.figures_key(config.seed), PRIOR_DRAWS)
+        figure = plot_failing_draws(
+            {name: np.asarray(prior[name]) for name in varying},
+            {name: found.exogenous[name] for name in varying},
+            f"{question['metric']} > {config.falsify:g}: failing draws against the prior",
+        )
+        draws_figure = "failure/draws.png"
+        figure.savefig(out / draws_figure, dpi=110, bbox_inches="tight")
+        plt.close(figure)
+    search = found.to_dict()
+    record = {
+        "metric": question["metric"],
+        "threshold": question["threshold"],
+        "probability": rate.to_dict(),
+        "search": {
+            name: search[name]
+            for name in ("method", "failures", "simulations", "chains", "steps", "modes")
+        },
+        "mode_figures": figures,
+        "draws_figure": draws_figure,
+    }
+    atomic_write_json(out / "failure.json", record)
+    return record
