@@ -104,6 +104,11 @@ def test_run_falsify_says_how_the_optimized_design_fails(tmp_path, capsys, toy_w
     with np.load(out / "failure" / "failing_draws.npz") as draws:
         assert draws["exogenous.noise"].shape == (search["failures"], 20)
         assert np.all(draws["values"] > 0.3)
+    # The modes are failure/failure_modes.json's, whose representative draws stay there only.
+    saved = json.loads((out / "failure" / "failure_modes.json").read_text())["modes"]
+    assert search["modes"] == [
+        {k: v for k, v in mode.items() if k != "representative"} for mode in saved
+    ]
     drawn = min(4, len(search["modes"]))
     assert record["mode_figures"] == [f"failure/mode-{k}.png" for k in range(1, drawn + 1)]
     for name in [*record["mode_figures"], record["draws_figure"]]:

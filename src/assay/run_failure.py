@@ -47,6 +47,9 @@ MODES_DRAWN = 4
 PRIOR_DRAWS = 4_000
 """The prior draws that the failing draws are set against in failure/draws.png."""
 
+_SEARCH_SUMMARY = ("method", "failures", "simulations", "chains", "steps")
+"""The fields of the failure-mode search that failure.json keeps beside its modes."""
+
 
 def write_failure(
     config: RunConfig, problem: DesignProblem, design: Design, out: Path
@@ -54,8 +57,10 @@ def write_failure(
     """Study how `design` fails above `config.falsify` and write it into the run directory.
 
     Writes `failure.json` (the threshold, the metric, the failure rate with its interval as
-    `FailureProbability.to_dict()`, the search's summary and modes, and the figures' files),
-    `failure/failing_draws.npz`, `failure/failure_modes.json` and the figures.
+    `FailureProbability.to_dict()`, the search's summary and its modes without their
+    representative draws, and the figures' files), `failure/failing_draws.npz`,
+    `failure/failure_modes.json` (the whole search, representative draws included) and the
+    figures.
 
     Returns:
         What `failure.json` holds.
@@ -106,13 +111,15 @@ def write_failure(
         figure.savefig(out / draws_figure, dpi=110, bbox_inches="tight")
         plt.close(figure)
     search = found.to_dict()
+    # The modes without their representative draws, which failure/failure_modes.json holds.
+    modes = [{k: v for k, v in mode.items() if k != "representative"} for mode in search["modes"]]
     record = {
         "metric": question["metric"],
         "threshold": question["threshold"],
         "probability": rate.to_dict(),
         "search": {
-            name: search[name]
-            for name in ("method", "failures", "simulations", "chains", "steps", "modes")
+            **{name: search[name] for name in _SEARCH_SUMMARY},
+            "modes": modes,
         },
         "mode_figures": figures,
         "draws_figure": draws_figure,
