@@ -147,6 +147,12 @@ class Certificate:
         return self.confidence
 
     @property
+    def units(self) -> str:
+        """What one simulation of this certificate is: "pairs" (of runs, for a sensitivity
+        certificate) or "runs"."""
+        return "pairs" if self.kind == "sensitivity" else "runs"
+
+    @property
     def credibly_bounded(self) -> bool:
         """Whether P(ξ < 0) reaches `confidence` and the end point's upper limit is finite.
 
@@ -303,11 +309,9 @@ class Certificate:
         if self.stated is not None:
             rows.append(("why this bound", self.stated.reason))
         if self.exceedances is not None:
-            units = "pairs" if self.kind == "sensitivity" else "runs"
-            rows.append(("runs above threshold", self.exceedances.sentence(units)))
+            rows.append(("runs above threshold", self.exceedances.sentence(self.units)))
         if self.challenge is not None:
-            units = "pairs" if self.kind == "sensitivity" else "runs"
-            rows.append(("end point challenged", self.challenge.sentence(units)))
+            rows.append(("end point challenged", self.challenge.sentence(self.units)))
         if self.soundness is not None:
             for row in _soundness_rows(self.soundness):
                 rows.append(

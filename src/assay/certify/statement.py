@@ -143,7 +143,7 @@ def statement(certificate: Certificate, warnings: Sequence[str] = ()) -> str:
                 tail += f", so {metric}∘S may not be Lipschitz in {_names(vary or ())}"
             notes.append(tail)
     if certificate.exceedances is not None:
-        notes.append(certificate.exceedances.sentence("pairs" if kind == "sensitivity" else "runs"))
+        notes.append(certificate.exceedances.sentence(certificate.units))
     else:
         notes.append(f"{simulations:,} simulations")
     holdout = certificate.holdout

@@ -46,13 +46,11 @@ def _certificate_block(run: _Run, label: str, certificate: Any) -> str:
     parts.append(_pairs(rows))
     parts.append(_table(["bound", "value", "what the number is"], _bound_rows(certificate)))
     if certificate.exceedances is not None:
-        units = "pairs" if certificate.kind == "sensitivity" else "runs"
-        parts.append(
-            _pairs([("runs above the threshold", certificate.exceedances.sentence(units))])
-        )
+        sentence = certificate.exceedances.sentence(certificate.units)
+        parts.append(_pairs([("runs above the threshold", sentence)]))
     if certificate.challenge is not None:
-        units = "pairs" if certificate.kind == "sensitivity" else "runs"
-        parts.append(_pairs([("end point challenged", certificate.challenge.sentence(units))]))
+        sentence = certificate.challenge.sentence(certificate.units)
+        parts.append(_pairs([("end point challenged", sentence)]))
     parts.append(
         '<div class="gallery">'
         + _figure(_certificate_png(certificate), f"CDF of the {label} block maxima")
