@@ -30,10 +30,9 @@ import jax.numpy as jnp
 import numpyro.distributions as dist
 from jax.flatten_util import ravel_pytree
 from jax.scipy.special import ndtr, ndtri
-from numpyro.distributions.transforms import Transform
 
 from assay._types import Exogenous
-from assay.failure.unconstrained import unconstrained_space
+from assay.failure.unconstrained import UnconstrainedSpace, unconstrained_space
 from assay.problem import DesignProblem
 
 __all__ = ["StandardNormalSpace", "standard_normal_space"]
@@ -59,16 +58,15 @@ class StandardNormalSpace:
     unconstrained: tuple[str, ...]
     frozen: Mapping[str, jax.Array]
     _maps: Mapping[str, _Maps]
-    _transforms: Mapping[str, Transform]
-    _distributions: Mapping[str, dist.Distribution]
-    _dtypes: Mapping[str, jnp.dtype]
+    _base: UnconstrainedSpace
     _unravel: Callable[[jax.Array], dict[str, jax.Array]]
 
     def vector(self, phi: Exogenous) -> jax.Array:
         """One exogenous draw (no batch axis) as its vector `u`."""
         with jax.numpy_rank_promotion("allow"):
             parts = {name: self._maps[name][1](phi[name]) for name in self.exact}
-        parts.update({name: self._transforms[name].inv(phi[name]) for name in self.unconstrained})
+        transforms = self._base.transforms
+        parts.update({name: transforms[name].inv(phi[name]) for name in self.unconstrained})
         return ravel_pytree(parts)[0].astype(jnp.result_type(float))
 
     def exogenous(self, u: jax.Array) -> Exogenous:
@@ -76,8 +74,9 @@ class StandardNormalSpace:
         parts = self._unravel(u)
         with jax.numpy_rank_promotion("allow"):
             phi = {name: self._maps[name][0](parts[name]) for name in self.exact}
-        phi.update({name: self._transforms[name](parts[name]) for name in self.unconstrained})
-        every = {**{name: phi[name].astype(self._dtypes[name]) for name in phi}, **self.frozen}
+        transforms, dtypes = self._base.transforms, self._base.dtypes
+        phi.update({name: transforms[name](parts[name]) for name in self.unconstrained})
+        every = {**{name: phi[name].astype(dtypes[name]) for name in phi}, **self.frozen}
         return {name: every[name] for name in sorted(every)}
 
     def log_weight(self, u: jax.Array) -> jax.Array:
@@ -86,14 +85,10 @@ class StandardNormalSpace:
         over the standard normal one of their coordinates."""
         parts = self._unravel(u)
         total = jnp.zeros((), jnp.result_type(float))
-        # numpyro broadcasts parameters by rank promotion (as in assay._batch).
-        with jax.numpy_rank_promotion("allow"):
-            for name in self.unconstrained:
-                z, transform = parts[name], self._transforms[name]
-                value = transform(z)
-                total = total + jnp.sum(self._distributions[name].log_prob(value))
-                total = total + jnp.sum(transform.log_abs_det_jacobian(z, value))
-                total = total - jnp.sum(jax.scipy.stats.norm.logpdf(z))
+        for name in self.unconstrained:
+            z = parts[name]
+            total = total + self._base.name_log_density(name, z)
+            total = total - jnp.sum(jax.scipy.stats.norm.logpdf(z))
         return total
 
 
@@ -139,9 +134,7 @@ def standard_normal_space(problem: DesignProblem, method: str) -> StandardNormal
         unconstrained=tuple(name for name in base.transforms if name not in maps),
         frozen=base.frozen,
         _maps=maps,
-        _transforms=base.transforms,
-        _distributions=base.distributions,
-        _dtypes=base.dtypes,
+        _base=base,
         _unravel=unravel,
     )
 

@@ -62,13 +62,19 @@ class UnconstrainedSpace:
         """The prior's log density at `z`, with the log-Jacobian of the map to the supports."""
         parts = self._unravel(z)
         total = jnp.zeros((), jnp.result_type(float))
+        for name in self.transforms:
+            total = total + self.name_log_density(name, parts[name])
+        return total
+
+    def name_log_density(self, name: str, z: jax.Array) -> jax.Array:
+        """One name's prior log density at its unconstrained coordinates `z` (its own shape,
+        not the flat vector), with the log-Jacobian of its map to the support."""
+        transform = self.transforms[name]
         # numpyro broadcasts parameters by rank promotion (as in assay._batch).
         with jax.numpy_rank_promotion("allow"):
-            for name, transform in self.transforms.items():
-                value = transform(parts[name])
-                total = total + jnp.sum(self.distributions[name].log_prob(value))
-                total = total + jnp.sum(transform.log_abs_det_jacobian(parts[name], value))
-        return total
+            value = transform(z)
+            density = jnp.sum(self.distributions[name].log_prob(value))
+            return density + jnp.sum(transform.log_abs_det_jacobian(z, value))
 
 
 def unconstrained_space(problem: DesignProblem, method: str) -> UnconstrainedSpace:
