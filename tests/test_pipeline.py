@@ -94,6 +94,17 @@ def test_cli_run_with_config_prints_the_summary(toy_run, tmp_path, capsys):
     assert "97% bound on cost" in printed and "improvement" in printed
 
 
+def test_cli_run_names_the_bound_by_the_content_and_confidence_it_was_given(tmp_path, capsys):
+    config = RunConfig(**{**SMALL, "content": 0.9, "confidence": 0.95})
+    (tmp_path / "run.toml").write_text(config.to_toml())
+    status = main(
+        ["--quiet", "run", "--config", str(tmp_path / "run.toml"), "--out", str(tmp_path)]
+    )
+    printed = capsys.readouterr().out
+    assert status == 0
+    assert "90%-content 95%-confidence bound on cost" in printed and "97%" not in printed
+
+
 def test_cli_run_settings_given_beside_a_config_override_it(toy_run, tmp_path, capsys):
     out, _ = toy_run
     argv = ["--quiet", "run", "--config", str(out), "--blocks", "40", "--seed", "0"]

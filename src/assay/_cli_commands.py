@@ -26,6 +26,7 @@ from assay._cli_args import (
 )
 from assay._cli_output import (
     battery_table,
+    bound_level,
     interrupted,
     objective_rows,
     print_candidates,
@@ -119,12 +120,13 @@ def command_run(args: argparse.Namespace) -> int:
         return 130
     initial, optimized = summary["initial"], summary["optimized"]
     metric = summary["metric"]
+    level = bound_level(config.content, config.confidence)
     print(
         table(
             [
                 ("mean cost", initial["mean"], optimized["mean"]),
                 ("variance of cost", initial["variance"], optimized["variance"]),
-                (f"97% bound on {metric}", initial["bound"], optimized["bound"]),
+                (f"{level} bound on {metric}", initial["bound"], optimized["bound"]),
             ],
             ("", "initial", "optimized"),
         )

@@ -48,6 +48,18 @@ def table(rows: Sequence[Sequence[Any]], header: Sequence[str] | None = None) ->
     return "\n".join(line.rstrip() for line in text)
 
 
+def bound_level(content: float, confidence: float) -> str:
+    """How a bound of this content and confidence is named in a table row.
+
+    Example:
+        >>> bound_level(0.97, 0.97), bound_level(0.9, 0.95)
+        ('97%', '90%-content 95%-confidence')
+    """
+    if content == confidence:
+        return f"{100 * content:.4g}%"
+    return f"{100 * content:.4g}%-content {100 * confidence:.4g}%-confidence"
+
+
 def objective_rows(result: Any) -> list[tuple[Any, ...]]:
     """The objective, the cost's mean and variance and each other risk term, initial and
     optimized; for a risk with a tail, the objective and each term on the held-out set too.
