@@ -814,6 +814,72 @@ def tail_objectives(
     return Table(name, files, tuple(commands), render)
 
 
+STARTS_SEEDS = range(5)
+"""The seeds of the several-starts table: each draws its own sample set and certificate draws."""
+STARTS = ("--starts", "8", "--candidates", "4")
+"""The several-starts arm: eight starts, the four best distinct optima screened by certificate."""
+
+
+def _starts_commands() -> tuple[Command, ...]:
+    """For each seed, `assay run agv` from one start and from `STARTS` (no end-point challenge:
+    it does not change a bound, and the table compares bounds)."""
+    commands = []
+    for seed in STARTS_SEEDS:
+        common = ("run", "agv", "--seed", str(seed), "--no-challenge")
+        commands.append(_run(f"one-start-{seed}", *common, done=_RUN_FILES))
+        commands.append(_run(f"starts-{seed}", *common, *STARTS, done=_RUN_FILES))
+    return tuple(commands)
+
+
+def render_starts(runs: Mapping[str, Path]) -> str:
+    """The several-starts table: per seed, the optimum and certified bound of one start against
+    those of `STARTS`, the screened candidates' bounds, and the spread over seeds. Times are
+    left to `python -m benchmarks design`, which measures them side by side on a quiet
+    machine."""
+    rows, single, several = [], [], []
+    for seed in STARTS_SEEDS:
+        one, many = runs[f"one-start-{seed}"], runs[f"starts-{seed}"]
+        one_summary, many_summary = _summary(one), _summary(many)
+        one_path, many_path = one / "summary.json", many / "summary.json"
+        first = _get(one_summary, one_path, "optimized")
+        best = _get(many_summary, many_path, "optimized")
+        screened = [
+            f"**{digits(c['bound'])}**" if c["winner"] else digits(c["bound"])
+            for c in _get(many_summary, many_path, "candidates")
+        ]
+        single.append(first["bound"])
+        several.append(best["bound"])
+        rows.append(
+            [
+                str(seed),
+                f"{digits(first['mean'])}, {_get(one_summary, one_path, 'optimization', 'status')}",
+                digits(first["bound"]),
+                digits(best["mean"]),
+                ", ".join(screened),
+                digits(best["bound"]),
+            ]
+        )
+    rows.append(
+        [
+            "spread over seeds",
+            "",
+            f"{digits(min(single))} to {digits(max(single))}",
+            "",
+            "",
+            f"{digits(min(several))} to {digits(max(several))}",
+        ]
+    )
+    header = [
+        "seed",
+        "one start: mean cost, status",
+        "one start: 97% bound",
+        "8 starts: winner's mean cost",
+        "screened bounds (200 blocks; winner in bold)",
+        "8 starts: 97% bound",
+    ]
+    return markdown(header, rows)
+
+
 TABLES: tuple[Table, ...] = (
     Table(
         "agv",
@@ -883,6 +949,7 @@ TABLES: tuple[Table, ...] = (
             "cvar-metric": "mean + 0.1*variance + 10*cvar(0.95, max_estimation_error)",
         },
     ),
+    Table("starts-agv", ("docs/risk.md",), _starts_commands(), render_starts),
     Table(
         "soundness-battery",
         ("docs/soundness.md",),

@@ -377,3 +377,28 @@ def test_a_tail_objectives_table_shows_each_tail_in_sample_and_held_out(tmp_path
     assert lines[2] == "| initial design | 2.00 | 1.00 | 5.00 / 5.50 | 9.00 | |"
     assert lines[3] == "| `mean` | 1.00 | 0.500 | 3.00 / 4.00 | 7.00 | 12.0 s (converged) |"
     assert lines[4].startswith("| `mean + cvar(0.9)` | 2.00 | 0.500 | 3.00 / 3.00 | 6.00 |")
+
+
+def test_the_starts_table_sets_each_seeds_one_start_beside_its_several_and_the_spread(tmp_path):
+    runs = {}
+    for seed in results.STARTS_SEEDS:
+        for arm, bound in (("one-start", 0.15 + 0.1 * (seed % 2)), ("starts", 0.15)):
+            out = runs[f"{arm}-{seed}"] = tmp_path / f"{arm}-{seed}"
+            candidates = [
+                {"bound": 0.16, "winner": True},
+                {"bound": 0.3, "winner": False},
+            ]
+            atomic_write_json(
+                out / "summary.json",
+                {
+                    "optimized": {"mean": 2.69, "bound": bound},
+                    "optimization": {"status": "stalled" if seed == 4 else "converged"},
+                    "candidates": candidates if arm == "starts" else [],
+                },
+            )
+    lines = results.render_starts(runs).splitlines()
+    assert lines[0].startswith("| seed | one start: mean cost, status | one start: 97% bound |")
+    assert lines[2] == ("| 0 | 2.69, converged | 0.150 | 2.69 | **0.160**, 0.300 | 0.150 |")
+    assert lines[3].startswith("| 1 | 2.69, converged | 0.250 |")
+    assert lines[6].startswith("| 4 | 2.69, stalled |")
+    assert lines[7] == "| spread over seeds | | 0.150 to 0.250 | | | 0.150 to 0.150 |"
