@@ -15,6 +15,7 @@ from assay.certify.certificate import Certificate
 from assay.cli import main
 from assay.pipeline import RunConfig, run
 from assay.report.html import render_report
+from assay.run_failure import write_failure
 from assay.runs import load_design
 
 SMALL = dict(blocks=30, block_size=20, holdout=10, samples=64)
@@ -45,7 +46,7 @@ def _case(tmp_path: Path, name: str, source: str) -> str:
     return f"{path}:make"
 
 
-def test_a_run_challenges_the_optimized_end_point_and_states_the_same_bound(tmp_path):
+def test_a_run_challenges_the_optimized_end_point_and_states_the_same_bound(tmp_path, monkeypatch):
     case = _case(tmp_path, "bounded", BOUNDED_CASE)
     summary = run(RunConfig(case=case, **SMALL), tmp_path / "on")
     optimized = Certificate.load(tmp_path / "on" / "certificate-optimized.json")
@@ -67,6 +68,18 @@ def test_a_run_challenges_the_optimized_end_point_and_states_the_same_bound(tmp_
     assert Certificate.load(tmp_path / "on" / "certificate-initial.json").challenge is None
     assert "end point challenged" in render_report(tmp_path / "on")
 
+    # Run again in the same directory (a resumed run): the saved challenge is kept, not searched.
+    def no_search(*args, **kwargs):
+        raise AssertionError("the end point was searched again")
+
+    monkeypatch.setattr("assay.pipeline.challenge", no_search)
+    again_summary = run(RunConfig(case=case, **SMALL), tmp_path / "on")
+    kept = Certificate.load(tmp_path / "on" / "certificate-optimized.json").challenge
+    assert json.dumps(kept.to_dict()) == json.dumps(found.to_dict())
+    assert json.dumps(again_summary["challenge"]) == json.dumps(summary["challenge"])
+    assert "challenge" not in again_summary["timings"]  # no search ran this time
+    monkeypatch.undo()
+
     off = run(RunConfig(case=case, challenge=False, **SMALL), tmp_path / "off")
     unchallenged = Certificate.load(tmp_path / "off" / "certificate-optimized.json")
     assert unchallenged.challenge is None and off["challenge"] is None
@@ -74,7 +87,9 @@ def test_a_run_challenges_the_optimized_end_point_and_states_the_same_bound(tmp_
     assert unchallenged.endpoint_bound == optimized.endpoint_bound
 
 
-def test_run_falsify_says_how_the_optimized_design_fails(tmp_path, capsys, toy_with_runs):
+def test_run_falsify_says_how_the_optimized_design_fails(
+    tmp_path, capsys, monkeypatch, toy_with_runs
+):
     case = toy_with_runs
     out = tmp_path / "run"
     sizes = [f"--{name.replace('_', '-')}={value}" for name, value in SMALL.items()]
@@ -124,6 +139,21 @@ def test_run_falsify_says_how_the_optimized_design_fails(tmp_path, capsys, toy_w
     assert "<h2>How it fails</h2>" in section
     assert f"{rate.failures} failures in 100,000 runs" in section
     assert section.count("<img ") == drawn + 1
+
+    # The same command again reads the finished study back instead of searching again.
+    def no_study(*args, **kwargs):
+        raise AssertionError("the failure study ran again")
+
+    monkeypatch.setattr("assay.run_failure.falsify", no_study)
+    monkeypatch.setattr("assay.run_failure.failure_probability", no_study)
+    code = main(["run", case, *sizes, "--falsify", "0.3", "--no-challenge", "--out", str(out)])
+    assert code == 0
+    assert json.loads((out / "failure.json").read_text()) == record
+    assert json.loads((out / "summary.json").read_text())["failure"] == summary["failure"]
+    # A study of another question about the same design is made afresh.
+    monkeypatch.undo()
+    other = write_failure(RunConfig(case=case, falsify=0.35, **SMALL), problem, design, out)
+    assert other["threshold"] == 0.35 and other["study"]["threshold"] == 0.35
 
 
 def test_a_run_directory_written_before_a_setting_existed_still_resumes():

@@ -13,13 +13,17 @@ allowed raises `SettingError`, a `ValueError` that names the setting and what it
 The optimized design's certificate and the sensitivity certificate, where they state an end
 point, are challenged by a failure-mode search above it (`assay.challenge`, on
 `challenge_key(seed)`; over pairs of runs for the sensitivity) unless `RunConfig.challenge` is
-false. With `RunConfig.falsify = T`, the run also studies how the optimized design fails above
-T (`assay.run_failure`). Once its certificates are saved, a run writes its worst runs and
+false; a certificate saved by an earlier invocation with the same block maxima keeps its
+challenge, so a resumed run does not search again. With `RunConfig.falsify = T`, the run also
+studies how the optimized design fails above T (`assay.run_failure`, which reads a finished
+study back the same way). Once its certificates are saved, a run writes its worst runs and
 figures (`assay.run_figures`) and its report.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -157,12 +161,12 @@ def run(
             and config.challenge
             and _challengeable(problem, certificates[label])
         ):
-            logger.info("challenging the optimized design's end point with a failure search")
-            searching = time.perf_counter()
-            certificates[label] = challenge(
-                problem, design, certificates[label], key=_keys.challenge_key(config.seed)
+            certificates[label] = _challenged(
+                out / f"certificate-{label}.json",
+                certificates[label],
+                timings,
+                functools.partial(challenge, problem, design, key=_keys.challenge_key(config.seed)),
             )
-            timings["challenge"] = time.perf_counter() - searching
         certificates[label].save(out / f"certificate-{label}.json")
     study = config.sensitivity_study()
     if study is not None:
@@ -178,16 +182,18 @@ def run(
             **common,
         )
         if config.challenge and _challengeable(problem, certificates["sensitivity"]):
-            logger.info("challenging the sensitivity end point with a search over pairs")
-            searching = time.perf_counter()
-            certificates["sensitivity"] = challenge(
-                problem,
-                result.design,
+            certificates["sensitivity"] = _challenged(
+                out / "certificate-sensitivity.json",
                 certificates["sensitivity"],
-                key=_keys.challenge_key(config.seed),
-                nominal=study.nominal,
+                timings,
+                functools.partial(
+                    challenge,
+                    problem,
+                    result.design,
+                    key=_keys.challenge_key(config.seed),
+                    nominal=study.nominal,
+                ),
             )
-            timings["challenge"] = timings.get("challenge", 0.0) + time.perf_counter() - searching
         certificates["sensitivity"].save(out / "certificate-sensitivity.json")
     certify_time = time.perf_counter() - started - timings.get("challenge", 0.0)
 
@@ -322,6 +328,40 @@ def _challenge_summary(certificate: Certificate) -> dict[str, Any] | None:
         return None
     record = found.to_dict()
     return {k: v for k, v in record.items() if k != "worst_draw"}
+
+
+def _challenged(
+    path: Path,
+    certificate: Certificate,
+    timings: dict[str, float],
+    search: Callable[[Certificate], Certificate],
+) -> Certificate:
+    """`certificate` with the challenge of its end point: the one saved at `path` by an
+    earlier invocation of this run when that certificate has the same block maxima (a resumed
+    run), else `search(certificate)`, whose time is added to `timings["challenge"]`."""
+    if path.is_file():
+        try:
+            saved = Certificate.load(path)
+        except (OSError, ValueError, KeyError, TypeError):
+            saved = None
+        if (
+            saved is not None
+            and saved.challenge is not None
+            and saved.challenge.threshold == certificate.endpoint_bound
+            and np.array_equal(saved.maxima, certificate.maxima)
+            and np.array_equal(saved.holdout_maxima, certificate.holdout_maxima)
+        ):
+            logger.info(
+                "the %s certificate's end point was challenged already: %s", saved.kind, path
+            )
+            return dataclasses.replace(certificate, challenge=saved.challenge)
+    logger.info(
+        "challenging the %s certificate's end point with a failure search", certificate.kind
+    )
+    searching = time.perf_counter()
+    challenged = search(certificate)
+    timings["challenge"] = timings.get("challenge", 0.0) + time.perf_counter() - searching
+    return challenged
 
 
 def _challengeable(problem: DesignProblem, certificate: Certificate) -> bool:

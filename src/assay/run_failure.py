@@ -15,10 +15,15 @@ same seed give the run's numbers again. The figures: the case's `run_figure` of 
 draws against `PRIOR_DRAWS` prior draws (from `figures_key(seed)`) for each exogenous quantity
 (`failure/draws.png`, `assay.report.failure_figures`). `failure.json` records it all for the
 report's section "How it fails".
+
+A run directory that holds this study already (the same metric, threshold and seed about the
+same design and problem: `failure.json`'s `study`, with its figures and `failure/`) is read
+back, not studied again, so a resumed or repeated run does not search twice.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -30,6 +35,7 @@ from assay._io import atomic_write_json
 from assay._types import Design
 from assay.cases import load_case
 from assay.failure import failure_probability, falsify
+from assay.fingerprint import design_hash, problem_fingerprint
 from assay.problem import DesignProblem
 from assay.run_config import RunConfig
 from assay.run_figures import hook_options
@@ -82,6 +88,17 @@ def write_failure(
         metric=config.certified_metric(),
         threshold=float(config.falsify),
     )
+    study = {
+        "metric": question["metric"],
+        "threshold": question["threshold"],
+        "seed": config.seed,
+        "design": design_hash(problem, design),
+        "problem": problem_fingerprint(problem)["digest"],
+    }
+    saved = _saved_study(out, study)
+    if saved is not None:
+        logger.info("how the optimized design fails: %s holds this study already", out)
+        return saved
     logger.info("how the optimized design fails: %s > %g", question["metric"], config.falsify)
     rate = failure_probability(problem, design, **question, simulations=FAILURE_RUNS)
     found = falsify(problem, design, **question)
@@ -116,6 +133,7 @@ def write_failure(
     record = {
         "metric": question["metric"],
         "threshold": question["threshold"],
+        "study": study,
         "probability": rate.to_dict(),
         "search": {
             **{name: search[name] for name in _SEARCH_SUMMARY},
@@ -125,4 +143,22 @@ def write_failure(
         "draws_figure": draws_figure,
     }
     atomic_write_json(out / "failure.json", record)
+    return record
+
+
+def _saved_study(out: Path, study: dict[str, Any]) -> dict[str, Any] | None:
+    """The failure.json of a finished study of the same question about the same design and
+    problem (a resumed run), else None: what is missing or differs is studied afresh."""
+    path = out / "failure.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("study") != study:
+        return None
+    files = [*record.get("mode_figures", []), record.get("draws_figure")]
+    if not all((out / name).is_file() for name in files if name is not None):
+        return None
+    if not (out / "failure" / "failure_modes.json").is_file():
+        return None
     return record
