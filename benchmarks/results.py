@@ -25,6 +25,7 @@ else in it is cleared and the command runs afresh.
     python -m benchmarks.results --only agv agv-ablation
     python -m benchmarks.results --list               # the tables, their commands, their runs
     python -m benchmarks.results --check              # render from the runs there; run nothing
+    python -m benchmarks.results --render --only agv  # the same, and rewrite the table
 
 `--check` exits with status 1 when a table would change or has no finished runs to render from,
 so it is what a check in CI runs after `make results`. Bad markers or names exit with status 2.
@@ -814,70 +815,78 @@ def tail_objectives(
     return Table(name, files, tuple(commands), render)
 
 
-STARTS_SEEDS = range(5)
-"""The seeds of the several-starts table: each draws its own sample set and certificate draws."""
 STARTS = ("--starts", "8", "--candidates", "4")
 """The several-starts arm: eight starts, the four best distinct optima screened by certificate."""
 
 
-def _starts_commands() -> tuple[Command, ...]:
-    """For each seed, `assay run agv` from one start and from `STARTS` (no end-point challenge:
-    it does not change a bound, and the table compares bounds)."""
+def several_starts(name: str, files: tuple[str, ...], case: tuple[str, ...], seeds: range) -> Table:
+    """A table of `assay run CASE` per seed from one start beside `STARTS`, each pair on the
+    same sample set and certificate draws (the seed's), without the end-point challenge, which
+    does not change a bound.
+
+    Per seed it shows the initial design's certified bound, the optimum and certified bound of
+    one start, and those of the several
+    starts' winner with every screened candidate's bound; a last row gives the spread over the
+    seeds where there are several. Times are left to `python -m benchmarks design`, which
+    measures them side by side on a quiet machine.
+    """
     commands = []
-    for seed in STARTS_SEEDS:
-        common = ("run", "agv", "--seed", str(seed), "--no-challenge")
+    for seed in seeds:
+        common = ("run", *case, "--seed", str(seed), "--no-challenge")
         commands.append(_run(f"one-start-{seed}", *common, done=_RUN_FILES))
         commands.append(_run(f"starts-{seed}", *common, *STARTS, done=_RUN_FILES))
-    return tuple(commands)
 
-
-def render_starts(runs: Mapping[str, Path]) -> str:
-    """The several-starts table: per seed, the optimum and certified bound of one start against
-    those of `STARTS`, the screened candidates' bounds, and the spread over seeds. Times are
-    left to `python -m benchmarks design`, which measures them side by side on a quiet
-    machine."""
-    rows, single, several = [], [], []
-    for seed in STARTS_SEEDS:
-        one, many = runs[f"one-start-{seed}"], runs[f"starts-{seed}"]
-        one_summary, many_summary = _summary(one), _summary(many)
-        one_path, many_path = one / "summary.json", many / "summary.json"
-        first = _get(one_summary, one_path, "optimized")
-        best = _get(many_summary, many_path, "optimized")
-        screened = [
-            f"**{digits(c['bound'])}**" if c["winner"] else digits(c["bound"])
-            for c in _get(many_summary, many_path, "candidates")
-        ]
-        single.append(first["bound"])
-        several.append(best["bound"])
-        rows.append(
-            [
-                str(seed),
-                f"{digits(first['mean'])}, {_get(one_summary, one_path, 'optimization', 'status')}",
-                digits(first["bound"]),
-                digits(best["mean"]),
-                ", ".join(screened),
-                digits(best["bound"]),
+    def render(runs: Mapping[str, Path]) -> str:
+        rows, single, several = [], [], []
+        for seed in seeds:
+            one, many = runs[f"one-start-{seed}"], runs[f"starts-{seed}"]
+            one_summary, many_summary = _summary(one), _summary(many)
+            one_path, many_path = one / "summary.json", many / "summary.json"
+            first = _get(one_summary, one_path, "optimized")
+            best = _get(many_summary, many_path, "optimized")
+            screened = [
+                f"**{digits(c['bound'])}**" if c["winner"] else digits(c["bound"])
+                for c in _get(many_summary, many_path, "candidates")
             ]
-        )
-    rows.append(
-        [
-            "spread over seeds",
-            "",
-            f"{digits(min(single))} to {digits(max(single))}",
-            "",
-            "",
-            f"{digits(min(several))} to {digits(max(several))}",
+            single.append(first["bound"])
+            several.append(best["bound"])
+            status = _get(one_summary, one_path, "optimization", "status")
+            initial = _get(one_summary, one_path, "initial")
+            rows.append(
+                [
+                    str(seed),
+                    digits(initial["bound"]),
+                    f"{digits(first['mean'])}, {status}",
+                    digits(first["bound"]),
+                    digits(best["mean"]),
+                    ", ".join(screened),
+                    digits(best["bound"]),
+                ]
+            )
+        if len(seeds) > 1:
+            rows.append(
+                [
+                    "spread over seeds",
+                    "",
+                    "",
+                    f"{digits(min(single))} to {digits(max(single))}",
+                    "",
+                    "",
+                    f"{digits(min(several))} to {digits(max(several))}",
+                ]
+            )
+        header = [
+            "seed",
+            "initial design: 97% bound",
+            "one start: mean cost, status",
+            "one start: 97% bound",
+            "8 starts: winner's mean cost",
+            "screened bounds (200 blocks; winner in bold)",
+            "8 starts: 97% bound",
         ]
-    )
-    header = [
-        "seed",
-        "one start: mean cost, status",
-        "one start: 97% bound",
-        "8 starts: winner's mean cost",
-        "screened bounds (200 blocks; winner in bold)",
-        "8 starts: 97% bound",
-    ]
-    return markdown(header, rows)
+        return markdown(header, rows)
+
+    return Table(name, files, tuple(commands), render)
 
 
 TABLES: tuple[Table, ...] = (
@@ -949,7 +958,13 @@ TABLES: tuple[Table, ...] = (
             "cvar-metric": "mean + 0.1*variance + 10*cvar(0.95, max_estimation_error)",
         },
     ),
-    Table("starts-agv", ("docs/risk.md",), _starts_commands(), render_starts),
+    several_starts("starts-agv", ("docs/risk.md",), ("agv",), range(5)),
+    several_starts(
+        "starts-manipulation",
+        ("docs/risk.md",),
+        ("manipulation", "--variant", "paper", "--option", "network_key=18"),
+        range(1),
+    ),
     Table(
         "soundness-battery",
         ("docs/soundness.md",),
@@ -1066,7 +1081,8 @@ def main(
     tables: Sequence[Table] = TABLES,
     execute: Execute = run_assay,
 ) -> int:
-    """`python -m benchmarks.results [--only NAME ...] [--list] [--check]`; the exit status.
+    """`python -m benchmarks.results [--only NAME ...] [--list] [--check] [--render]`; the exit
+    status.
 
     `root` (the repository), `tables` (the registry) and `execute` (how an `assay` command is
     run) are for tests.
@@ -1085,6 +1101,12 @@ def main(
         action="store_true",
         help="render from the runs there, run nothing; exit 1 if a table would change",
     )
+    parser.add_argument(
+        "--render",
+        action="store_true",
+        help="render from the runs there and rewrite the tables, run nothing (after a change "
+        "to a renderer, not to what the commands compute)",
+    )
     args = parser.parse_args(argv)
     try:
         regions = scan(root, tables)
@@ -1100,6 +1122,17 @@ def main(
             return 0
         if args.check:
             return check(root, chosen, regions)
+        if args.render:
+            for table in chosen:
+                runs = _runs(root, table)
+                missing = [c.label for c in table.commands if not finished(runs[c.label], c)]
+                if missing:
+                    raise ResultsError(
+                        f"{table.name}: no finished run in {', '.join(missing)}; "
+                        f"`python -m benchmarks.results --only {table.name}` makes them"
+                    )
+                _write(root, table, regions[table.name], render(table, runs))
+            return 0
         code = code_identity()
         for table in chosen:
             runs = {c.label: ensure(table, c, code, root, execute) for c in table.commands}

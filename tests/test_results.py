@@ -209,6 +209,22 @@ def test_check_fails_when_a_table_has_no_runs(tmp_path, capsys):
     assert (root / "README.md").read_text(encoding="utf-8") == README
 
 
+def test_render_rewrites_a_table_from_its_runs_even_of_another_commit(toy_root, monkeypatch):
+    readme = toy_root / "README.md"
+    made = readme.read_text(encoding="utf-8")
+    readme.write_text(made.replace("| AD, λ = 0.1 | ", "| AD, λ = 0.1 | 9", 1), encoding="utf-8")
+    monkeypatch.setattr(results, "code_identity", lambda: {**CODE, "commit": "f" * 40})
+    assert main(["--render"], root=toy_root, tables=[TOY], execute=_never) == 0
+    assert readme.read_text(encoding="utf-8") == made  # its footer still names the runs' commit
+
+
+def test_render_refuses_a_table_without_finished_runs(tmp_path, capsys):
+    root = _root(tmp_path)
+    assert main(["--render"], root=root, tables=[TOY], execute=_never) == 2
+    assert "no finished run in ablation" in capsys.readouterr().err
+    assert (root / "README.md").read_text(encoding="utf-8") == README
+
+
 def _fake_ablation(calls):
     def execute(args, cwd):
         calls.append(list(args))
@@ -380,8 +396,12 @@ def test_a_tail_objectives_table_shows_each_tail_in_sample_and_held_out(tmp_path
 
 
 def test_the_starts_table_sets_each_seeds_one_start_beside_its_several_and_the_spread(tmp_path):
+    table = results.several_starts("starts-toy", ("docs/risk.md",), ("toy",), range(5))
+    argv = {command.label: command.argv("starts-toy") for command in table.commands}
+    assert argv["starts-2"][:6] == ["run", "toy", "--seed", "2", "--no-challenge", "--starts"]
+    assert "--starts" not in argv["one-start-2"]
     runs = {}
-    for seed in results.STARTS_SEEDS:
+    for seed in range(5):
         for arm, bound in (("one-start", 0.15 + 0.1 * (seed % 2)), ("starts", 0.15)):
             out = runs[f"{arm}-{seed}"] = tmp_path / f"{arm}-{seed}"
             candidates = [
@@ -391,14 +411,19 @@ def test_the_starts_table_sets_each_seeds_one_start_beside_its_several_and_the_s
             atomic_write_json(
                 out / "summary.json",
                 {
+                    "initial": {"bound": 2.4},
                     "optimized": {"mean": 2.69, "bound": bound},
                     "optimization": {"status": "stalled" if seed == 4 else "converged"},
                     "candidates": candidates if arm == "starts" else [],
                 },
             )
-    lines = results.render_starts(runs).splitlines()
-    assert lines[0].startswith("| seed | one start: mean cost, status | one start: 97% bound |")
-    assert lines[2] == ("| 0 | 2.69, converged | 0.150 | 2.69 | **0.160**, 0.300 | 0.150 |")
-    assert lines[3].startswith("| 1 | 2.69, converged | 0.250 |")
-    assert lines[6].startswith("| 4 | 2.69, stalled |")
-    assert lines[7] == "| spread over seeds | | 0.150 to 0.250 | | | 0.150 to 0.150 |"
+    lines = table.render(runs).splitlines()
+    assert lines[0].startswith(
+        "| seed | initial design: 97% bound | one start: mean cost, status | one start: 97% bound |"
+    )
+    assert lines[2] == "| 0 | 2.40 | 2.69, converged | 0.150 | 2.69 | **0.160**, 0.300 | 0.150 |"
+    assert lines[3].startswith("| 1 | 2.40 | 2.69, converged | 0.250 |")
+    assert lines[6].startswith("| 4 | 2.40 | 2.69, stalled |")
+    assert lines[7] == "| spread over seeds | | | 0.150 to 0.250 | | | 0.150 to 0.150 |"
+    one_seed = results.several_starts("s", ("docs/risk.md",), ("toy",), range(1)).render(runs)
+    assert len(one_seed.splitlines()) == 3  # no spread over one seed
