@@ -825,10 +825,9 @@ def several_starts(name: str, files: tuple[str, ...], case: tuple[str, ...], see
     does not change a bound.
 
     Per seed it shows the initial design's certified bound, the optimum and certified bound of
-    one start, and those of the several
-    starts' winner with every screened candidate's bound; a last row gives the spread over the
-    seeds where there are several. Times are left to `python -m benchmarks design`, which
-    measures them side by side on a quiet machine.
+    one start, and those of the several starts' winner with every screened candidate's bound;
+    a last row gives the spread over the seeds where there are several. Times are left to
+    `python -m benchmarks design`, which measures them side by side on a quiet machine.
     """
     commands = []
     for seed in seeds:
