@@ -7,7 +7,8 @@
   and the compile time (target < 5 s);
 - block maxima of 1,000 x 1,000 simulations (target < 5 s on both cores), once the chunk is
   compiled, and the chunk's compile time apart; baseline: one device; also in single precision
-  (`precision="single"`).
+  (`precision="single"`, target at least 1.5 times faster than float64), the medians of three
+  round-robin runs of each.
 
 One-device figures come from a child process, since the device count is fixed when JAX starts.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -72,6 +74,25 @@ def _maxima_seconds(
     return elapsed, first - later
 
 
+def _maxima_by_precision(rounds: int = 3) -> dict[str, float]:
+    """Medians of `rounds` round-robin timings of 1,000 x 1,000 block maxima in float64 and
+    float32, and the first float64 run's compile time: the machine's speed drifts within
+    minutes, so one run of each, one after the other, can make either look faster."""
+    times: dict[str, list[float]] = {"double": [], "single": []}
+    compiles = []
+    for _ in range(rounds):
+        for precision, runs in times.items():
+            elapsed, compile_seconds = _maxima_seconds(1000, precision)
+            runs.append(elapsed)
+            if precision == "double":
+                compiles.append(compile_seconds)
+    return {
+        "double": statistics.median(times["double"]),
+        "single": statistics.median(times["single"]),
+        "compile": compiles[0],
+    }
+
+
 def _one_device_figures() -> dict[str, float]:
     environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
     code = (
@@ -90,8 +111,8 @@ def rows() -> list[tuple[str, float, str]]:
     devices = len(jax.devices())
     gradient = _gradient_figures()
     optimization = optimization_rows(agv.problem("paper"), SAMPLES)
-    maxima, maxima_compile = _maxima_seconds(1000)
-    single_precision, _ = _maxima_seconds(1000, "single")
+    by_precision = _maxima_by_precision()
+    maxima, single_precision = by_precision["double"], by_precision["single"]
     single = _one_device_figures()
     return [
         (f"value+grad N=512, {devices} devices", gradient["ad"] * 1e3, "ms"),
@@ -101,8 +122,9 @@ def rows() -> list[tuple[str, float, str]]:
         ("compile value+grad", gradient["compile_ad"], "s"),
         *optimization,
         (f"block maxima 1000 x 1000, {devices} devices (compiled)", maxima, "s"),
-        ("compile block maxima chunk (about)", maxima_compile, "s"),
+        ("compile block maxima chunk (about)", by_precision["compile"], "s"),
         ("block maxima 1000 x 1000, 1 device (baseline)", single["maxima"], "s"),
         (f"block maxima 1000 x 1000, {devices} devices, float32", single_precision, "s"),
+        ("float32 speed-up over float64, block maxima", maxima / single_precision, "ratio"),
         ("simulations per second, both cores", 1e6 / maxima, "sims/s"),
     ]

@@ -42,10 +42,40 @@ def test_non_finite_inputs_give_nan():
     assert np.all(np.isnan(sine)) and np.all(np.isnan(cosine))
 
 
-def test_float32_uses_the_library_functions():
-    x = jnp.linspace(-10, 10, 101, dtype=jnp.float32)
-    sine, cosine = sincos(x)
+def float32_ulps(got, expected):
+    """|got - expected| in units of the spacing of float32 at |expected|."""
+    spacing = np.spacing(np.abs(expected).astype(np.float32)).astype(np.float64)
+    return np.abs(np.asarray(got, np.float64) - expected) / spacing
+
+
+@pytest.mark.parametrize("scale", [1.0, 10.0, 100.0])
+def test_float32_within_two_ulp_of_the_exact_values(scale):
+    x = np.random.default_rng(2).uniform(-scale, scale, 20_000).astype(np.float32)
+    sine, cosine = jax.jit(sincos)(jnp.asarray(x))
     assert sine.dtype == jnp.float32 and cosine.dtype == jnp.float32
+    exact = x.astype(np.float64)
+    assert float32_ulps(sine, np.sin(exact)).max() <= 2.0
+    assert float32_ulps(cosine, np.cos(exact)).max() <= 2.0
+
+
+def test_float32_absolute_error_below_1e_7_up_to_1e5():
+    x = np.random.default_rng(3).uniform(-1e5, 1e5, 20_000).astype(np.float32)
+    sine, cosine = jax.jit(sincos)(jnp.asarray(x))
+    exact = x.astype(np.float64)
+    assert np.abs(np.asarray(sine, np.float64) - np.sin(exact)).max() < 1e-7
+    assert np.abs(np.asarray(cosine, np.float64) - np.cos(exact)).max() < 1e-7
+
+
+def test_float32_non_finite_inputs_give_nan_and_zero_is_exact():
+    sine, cosine = sincos(jnp.array([np.inf, -np.inf, np.nan], jnp.float32))
+    assert np.all(np.isnan(sine)) and np.all(np.isnan(cosine))
+    sine, cosine = sincos(jnp.array([0.0, -0.0], jnp.float32))
+    assert np.array_equal(sine, [0.0, 0.0]) and np.array_equal(cosine, [1.0, 1.0])
+
+
+def test_float16_uses_the_library_functions():
+    x = jnp.linspace(-10, 10, 101, dtype=jnp.float16)
+    sine, cosine = sincos(x)
     np.testing.assert_array_equal(sine, jnp.sin(x))
     np.testing.assert_array_equal(cosine, jnp.cos(x))
 
