@@ -16,6 +16,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from assay.blocks.contact import smoothed_coulomb
 from assay.blocks.rigid import RigidBody, cross2
+from assay.blocks.trig import sincos
 
 __all__ = [
     "bezier",
@@ -109,7 +110,7 @@ def tracking_command(
         >>> tracking_command(jnp.zeros(3), jnp.array([0.1, 0.1]), jnp.zeros(2), 10.0, 10.0)
         Array([1.        , 7.07106781], dtype=float64)
     """
-    heading = jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
+    heading = jnp.stack(sincos(pose[2])[::-1])
     desired = reference_velocity + k_v * (reference - pose[:2])
     scale = jnp.sqrt(jnp.maximum(desired @ desired, turn_speed**2))
     return jnp.stack([desired @ heading, k_w * cross2(heading, desired) / scale])
@@ -138,7 +139,7 @@ def velocity_tracking(
         >>> velocity_tracking(robot, jnp.array([3.0, 0.0]), 1.0, 0.1, 0.5, 0.3) + 0.0
         Array([4.905, 0.   , 0.   ], dtype=float64)
     """
-    heading = jnp.stack([jnp.cos(body.pose[2]), jnp.sin(body.pose[2])])
+    heading = jnp.stack(sincos(body.pose[2])[::-1])
     limit = jnp.asarray(mu) * mass * gravity
     force = smoothed_coulomb(body.velocity[:2] - command[0] * heading, limit, slip_speed)
     torque = smoothed_coulomb(body.velocity[2] - command[1], limit * radius, slip_speed / radius)

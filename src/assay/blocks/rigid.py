@@ -12,6 +12,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
+from assay.blocks.trig import sincos
+
 __all__ = [
     "RigidBody",
     "box_inertia",
@@ -88,7 +90,7 @@ def rotation(angle: Float[ArrayLike, ""]) -> Float[Array, "2 2"]:
                [ 0.,  1.]], dtype=float64)
     """
     angle = jnp.asarray(angle, dtype=jnp.result_type(float))
-    c, s = jnp.cos(angle), jnp.sin(angle)
+    s, c = sincos(angle)
     return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
 
 
