@@ -1,5 +1,9 @@
 """Timing helpers shared by the benchmark modules."""
 
+import json
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -39,3 +43,18 @@ def optimization_rows(problem: DesignProblem, samples: int) -> list[tuple[str, f
         (f"optimization, {problem.name}, compile included", elapsed, "s"),
         ("optimization iterations / evaluations", result.iterations, f"/{result.evaluations}"),
     ]
+
+
+def on_one_device(code: str) -> dict[str, Any]:
+    """Run `code` in a child process with one host device (the device count is fixed when JAX
+    starts) and return the JSON object it prints last; `code` prints it as
+    `json.dumps({"devices": len(jax.devices()), ...})`, and a child with another device count
+    is an error."""
+    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    output = subprocess.run(
+        [sys.executable, "-c", code], env=environment, capture_output=True, text=True, check=True
+    ).stdout
+    figures = json.loads(output.strip().splitlines()[-1])
+    if figures.get("devices") != 1:
+        raise RuntimeError(f"the one-device child process had {figures.get('devices')} devices")
+    return figures

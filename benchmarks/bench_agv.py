@@ -15,13 +15,10 @@ One-device figures come from a child process, since the device count is fixed wh
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import statistics
-import subprocess
-import sys
 import time
+from pathlib import Path
 
 import jax
 
@@ -30,7 +27,7 @@ from assay.cases import agv
 from assay.certify.sampling import block_maxima
 from assay.objective import make_value_and_grad
 from assay.risk import DEFAULT
-from benchmarks._timing import best_of, optimization_rows, seconds
+from benchmarks._timing import best_of, on_one_device, optimization_rows, seconds
 
 SAMPLES = 512
 
@@ -48,12 +45,16 @@ def _gradient_figures() -> dict[str, float]:
 
 
 def _maxima_seconds(
-    blocks: int, precision: str = "double", metric: str = "max_estimation_error"
+    blocks: int,
+    precision: str = "double",
+    metric: str = "max_estimation_error",
+    store: Path | None = None,
 ) -> tuple[float, float]:
     """(seconds for `blocks` blocks of 1,000 once compiled, seconds to compile the chunk).
 
     The warm-up runs enough blocks for the same chunk plan as the timed run, so that the timed
     run reuses its compiled chunk (checked), and its first chunk's time gives the compile time.
+    The timed run saves its maxima in `store`, where one is given.
     """
     problem = agv.problem("corrected")
     design = problem.design
@@ -61,7 +62,7 @@ def _maxima_seconds(
     runs = dict(key=key, metric=metric, block_size=1000, precision=precision)
     warm = block_maxima(problem, design, blocks=min(blocks, 64), start=blocks, **runs)
     started = time.perf_counter()
-    timed = block_maxima(problem, design, blocks=blocks, **runs)
+    timed = block_maxima(problem, design, blocks=blocks, store=store, **runs)
     elapsed = time.perf_counter() - started
     if timed.chunk_blocks != warm.chunk_blocks:
         raise RuntimeError(
@@ -94,17 +95,12 @@ def _maxima_by_precision(rounds: int = 3) -> dict[str, float]:
 
 
 def _one_device_figures() -> dict[str, float]:
-    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    code = (
+    return on_one_device(
         "import jax, json; jax.config.update('jax_enable_x64', True); "
         "from benchmarks import bench_agv as b; "
         "print(json.dumps({'devices': len(jax.devices()), 'ad': b._gradient_figures()['ad'], "
         "'maxima': b._maxima_seconds(1000)[0]}))"
     )
-    output = subprocess.run(
-        [sys.executable, "-c", code], env=environment, capture_output=True, text=True, check=True
-    ).stdout
-    return json.loads(output.strip().splitlines()[-1])
 
 
 def rows() -> list[tuple[str, float, str]]:

@@ -13,10 +13,7 @@
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,28 +22,14 @@ import jax
 
 from assay.cases import agv
 from assay.certify.certificate import certify
-from assay.certify.sampling import block_maxima
 from assay.problem import DesignProblem
+from benchmarks._timing import on_one_device
+from benchmarks.bench_agv import _maxima_seconds
 
 Row = tuple[str, float, str]
 BLOCKS = (100, 1000, 10000)
 BLOCK_SIZE = 1000
 METRIC = "max_estimation_error"
-
-
-def _sampling_seconds(problem: DesignProblem, blocks: int, store: Path | None = None) -> float:
-    """Seconds for `blocks` blocks of block maxima, the chunk compiled beforehand (checked)."""
-    runs = dict(key=jax.random.key(0), metric=METRIC, block_size=BLOCK_SIZE)
-    warm = block_maxima(problem, problem.design, blocks=min(blocks, 64), start=blocks, **runs)
-    began = time.perf_counter()
-    timed = block_maxima(problem, problem.design, blocks=blocks, store=store, **runs)
-    elapsed = time.perf_counter() - began
-    if timed.chunk_blocks != warm.chunk_blocks:
-        raise RuntimeError(
-            f"the warm-up planned chunks of {warm.chunk_blocks} blocks and the timed run "
-            f"{timed.chunk_blocks}: the timed run would include a compilation"
-        )
-    return elapsed
 
 
 def _fit_seconds(problem: DesignProblem, blocks: int, store: Path) -> float:
@@ -66,24 +49,12 @@ def _fit_seconds(problem: DesignProblem, blocks: int, store: Path) -> float:
     return time.perf_counter() - began
 
 
-def _maxima_seconds() -> float:
-    """Seconds for 1,000 x 1,000 block maxima on this process's devices, chunk compiled."""
-    return _sampling_seconds(agv.problem("corrected"), 1000)
-
-
 def _one_device_maxima_seconds() -> float:
-    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    code = (
+    figures = on_one_device(
         "import jax, json; jax.config.update('jax_enable_x64', True); "
-        "from benchmarks import bench_scaling as b; "
-        "print(json.dumps({'devices': len(jax.devices()), 'seconds': b._maxima_seconds()}))"
+        "from benchmarks import bench_agv as b; "
+        "print(json.dumps({'devices': len(jax.devices()), 'seconds': b._maxima_seconds(1000)[0]}))"
     )
-    output = subprocess.run(
-        [sys.executable, "-c", code], env=environment, capture_output=True, text=True, check=True
-    ).stdout
-    figures = json.loads(output.strip().splitlines()[-1])
-    if figures["devices"] != 1:
-        raise RuntimeError(f"the one-device child process had {figures['devices']} devices")
     return float(figures["seconds"])
 
 
@@ -100,7 +71,7 @@ def rows() -> list[Row]:
             for blocks in BLOCKS:
                 simulated = blocks + blocks // 5
                 store = Path(cache) / f"maxima-{blocks}.npz"
-                sampling = _sampling_seconds(problem, simulated, store)
+                sampling = _maxima_seconds(simulated, store=store)[0]
                 per_thousand[blocks] = sampling / simulated * 1000
                 calibrating = _fit_seconds(problem, blocks, store)
                 cached = _fit_seconds(problem, blocks, store)
@@ -127,7 +98,7 @@ def rows() -> list[Row]:
                 os.environ.pop("ASSAY_CACHE_DIR", None)
             else:
                 os.environ["ASSAY_CACHE_DIR"] = previous
-    many = _maxima_seconds()
+    many = _maxima_seconds(1000)[0]
     one = _one_device_maxima_seconds()
     return [
         *result,
