@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from assay.blocks import control, dynamics, ekf, entries, navigation, sensing
+from assay.blocks import contact, control, dynamics, ekf, entries, navigation, paths, rigid, sensing
 
 STATE = jnp.array([-1.0, 0.25, 0.7])
 BEACONS = jnp.array([[-2.0, 0.0], [0.5, 1.5]])
@@ -143,3 +143,75 @@ def test_filter_in_both_forms():
         want = update(expected, h, z, noise, angle_mask=mask)
         assert_same(got.mean, want.mean)
         assert_same(got.cov, want.cov)
+
+
+def body_in_both_forms(pose, velocity):
+    body = rigid.RigidBody(jnp.array(pose), jnp.array(velocity))
+    return rigid.as_entries(body), body
+
+
+def test_rigid_bodies_in_both_forms():
+    reference = jnp.array([0.3, -0.2, 0.9])
+    pose = jnp.array([1.0, 0.5, -0.4])
+    tuple_body, array_body = body_in_both_forms(pose, [0.2, -0.1, 0.7])
+    assert_same(
+        rigid.to_frame(as_entries(reference), as_entries(pose)), rigid.to_frame(reference, pose)
+    )
+    assert_same(rigid.from_frame(reference, as_entries(pose)), rigid.from_frame(reference, pose))
+    assert_same(
+        rigid.velocity_to_frame(reference, tuple_body.velocity),
+        rigid.velocity_to_frame(reference, array_body.velocity),
+    )
+    point = jnp.array([0.4, 0.9])
+    assert_same(
+        rigid.point_velocity(tuple_body, as_entries(point)),
+        rigid.point_velocity(array_body, point),
+    )
+    force = jnp.array([2.0, -1.0])
+    stepped = rigid.euler_step(tuple_body, as_entries(force), 0.3, 2.0, 0.5, 0.1)
+    expected = rigid.euler_step(array_body, force, 0.3, 2.0, 0.5, 0.1)
+    assert_same(stepped.pose, expected.pose)
+    assert_same(stepped.velocity, expected.velocity)
+    assert_same(rigid.as_entries(rigid.as_arrays(tuple_body)).pose, array_body.pose)
+
+
+def test_contact_in_both_forms():
+    disc_entries, disc = body_in_both_forms([0.36, 0.05, 0.2], [-0.1, 0.6, 1.5])
+    box_entries, box = body_in_both_forms([0.02, -0.01, 0.3], [0.1, 0.0, -0.4])
+    got = contact.disc_box_contact(
+        disc_entries, 0.08, box_entries, 0.3, 0.01, 300.0, 35.0, 0.2, 0.3
+    )
+    want = contact.disc_box_contact(disc, 0.08, box, 0.3, 0.01, 300.0, 35.0, 0.2, 0.3)
+    assert float(jnp.abs(want[0]).max()) > 0.1  # in contact: the comparison is not of zeros
+    for g, w in zip(got, want, strict=True):
+        assert_same(g, w)
+    force, torque = contact.ground_friction(box_entries, 9.81, 0.5, 0.3)
+    expected_force, expected_torque = contact.ground_friction(box, 9.81, 0.5, 0.3)
+    assert_same(force, expected_force)
+    assert float(torque) == pytest.approx(float(expected_torque), rel=1e-15)
+    assert_same(
+        contact.smoothed_coulomb((jnp.array(0.1), jnp.array(-0.4)), 2.0, 0.3),
+        contact.smoothed_coulomb(jnp.array([0.1, -0.4]), 2.0, 0.3),
+    )
+
+
+def test_paths_in_both_forms():
+    points = jnp.array([[0.0, 0.0], [1.0, 2.0], [3.0, -1.0]])
+    assert_same(paths.bezier(as_entries(points), 0.3), paths.bezier(points, 0.3))
+    assert_same(paths.bezier_velocity(as_entries(points), 0.3), paths.bezier_velocity(points, 0.3))
+    start, end, offset = jnp.array([0.1, -0.4]), jnp.array([0.5, 0.3]), jnp.array([0.0, 0.2])
+    assert_same(
+        paths.quadratic_path(as_entries(start), as_entries(end), as_entries(offset)),
+        paths.quadratic_path(start, end, offset),
+    )
+    pose, reference = jnp.array([0.1, 0.2, 0.4]), jnp.array([0.3, 0.1])
+    assert_same(
+        paths.tracking_command(as_entries(pose), as_entries(reference), (0.1, 0.0), 10.0, 5.0),
+        paths.tracking_command(pose, reference, jnp.array([0.1, 0.0]), 10.0, 5.0),
+    )
+    robot_entries, robot = body_in_both_forms(pose, [0.2, -0.1, 0.7])
+    command = jnp.array([0.5, -1.0])
+    assert_same(
+        paths.velocity_tracking(robot_entries, as_entries(command), 2.7, 0.08, 0.7, 0.3),
+        paths.velocity_tracking(robot, command, 2.7, 0.08, 0.7, 0.3),
+    )

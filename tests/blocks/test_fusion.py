@@ -30,3 +30,15 @@ def test_pytrees_keep_their_structure():
 def test_integers_are_refused_with_a_hint():
     with pytest.raises(TypeError, match=r"floating-point.*convert"):
         compute_once(jnp.arange(3))
+
+
+def test_derivatives_pass_through_unchanged():
+    def f(x):
+        return jnp.sum(compute_once(jnp.sin(x)) * x)
+
+    x = jnp.array([0.3, -1.2, 2.0])
+    np.testing.assert_array_equal(jax.grad(f)(x), jax.grad(lambda x: jnp.sum(jnp.sin(x) * x))(x))
+    tangent = jax.jvp(compute_once, (x,), (jnp.array([1.0, -2.0, 0.5]),))[1]
+    np.testing.assert_array_equal(tangent, [1.0, -2.0, 0.5])
+    # Second derivatives too: the tangent rule is itself differentiable.
+    assert float(jax.grad(jax.grad(lambda t: compute_once(t**3)))(2.0)) == 12.0

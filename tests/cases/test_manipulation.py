@@ -238,7 +238,10 @@ def test_step_jitted_matches_eager():
         eager = m.step(eager, commands, physics)
         fast = jitted(fast, commands, physics)
     np.testing.assert_allclose(fast.box.pose, eager.box.pose, rtol=1e-10, atol=1e-13)
-    np.testing.assert_allclose(fast.robots.velocity, eager.robots.velocity, rtol=1e-10, atol=1e-13)
+    for fast_robot, eager_robot in zip(fast.robots, eager.robots, strict=True):
+        np.testing.assert_allclose(
+            fast_robot.velocity, eager_robot.velocity, rtol=1e-10, atol=1e-13
+        )
     assert float(jnp.abs(eager.box.velocity).max()) > 1e-3  # the robots did push the box
 
 
@@ -248,6 +251,23 @@ def test_simulate_jitted_matches_eager(corrected, phis):
     eager = m.simulate(corrected.design, phi)
     jitted = jax.jit(m.simulate)(corrected.design, phi)
     np.testing.assert_allclose(jitted.box, eager.box, rtol=1e-9, atol=1e-12)
+
+
+def test_step_in_both_forms():
+    """The scans carry tuples of entries; a step gives the numbers it gives on arrays."""
+    physics = m.Physics(*(jnp.asarray(x) for x in (0.7, 0.5, 0.2, 1.05)))
+    state = m.initial_state(jnp.array([[0.03, 0.02, 0.1], [-0.02, 0.04, -0.2]]))
+    commands = jnp.array([[0.3, 0.5], [0.2, -0.4]])
+    pairs = ((commands[0, 0], commands[0, 1]), (commands[1, 0], commands[1, 1]))
+    arrays, entries = state, state.as_entries()
+    for _ in range(3):
+        arrays, entries = m.step(arrays, commands, physics), m.step(entries, pairs, physics)
+    for got, want in zip([entries.box, *entries.robots], [arrays.box, *arrays.robots], strict=True):
+        assert isinstance(got.pose, tuple)
+        np.testing.assert_allclose(jnp.stack(got.pose), want.pose, rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(jnp.stack(got.velocity), want.velocity, rtol=1e-14, atol=1e-15)
+    with pytest.raises(ValueError, match=r"commands must have shape \(2, 2\)"):
+        m.step(state, jnp.zeros(2), physics)
 
 
 def test_step_gradients_finite_through_contact():

@@ -11,15 +11,24 @@ keeps a separating contact from pulling the bodies together.
 Friction is Coulomb friction smoothed below a slip speed ψ_s: the force opposing a slip velocity
 ψ is -μ N ψ / max(|ψ|, ψ_s), linear in ψ below ψ_s and of magnitude μ N above it, so it is
 continuous everywhere (the paper's μ = (μ_d / ψ_s) ψ below ψ_s).
+
+Points, poses, velocities and slips are arrays or tuples of scalar entries
+(`assay.blocks.entries`, bodies as in `assay.blocks.rigid`); each function returns the form it
+was given.
 """
 
 from __future__ import annotations
+
+from typing import overload
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from assay.blocks.rigid import RigidBody, cross2, perp, point_velocity, rotation
+from assay.blocks import entries as _entries
+from assay.blocks.entries import Vector
+from assay.blocks.fusion import compute_once
+from assay.blocks.rigid import RigidBody, cross2, point_velocity, rotate
 
 __all__ = [
     "box_signed_distance",
@@ -42,8 +51,8 @@ def critical_damping(mass: ArrayLike, stiffness: ArrayLike) -> Float[Array, ""]:
 
 
 def box_signed_distance(
-    point: Float[Array, "2"],
-    pose: Float[Array, "3"],
+    point: Vector,
+    pose: Vector,
     half_extent: float,
     rounding: float = 0.0,
 ) -> Float[Array, ""]:
@@ -58,14 +67,16 @@ def box_signed_distance(
     """
     if not 0.0 <= rounding < half_extent:
         raise ValueError(f"rounding must be in [0, half_extent={half_extent}), got {rounding!r}")
-    local = rotation(pose[2]).T @ (point - pose[:2])
-    q = jnp.abs(local) - (half_extent - rounding)
-    outside = jnp.maximum(q, 0.0)
-    squared = jnp.sum(outside * outside)
+    px, py = _entries.vector(point, 2, "the point")
+    x, y, heading = _entries.vector(pose, 3, "the box pose")
+    local = rotate(heading, (px - x, py - y), inverse=True)
+    qx, qy = (jnp.abs(c) - (half_extent - rounding) for c in local)
+    outside_x, outside_y = jnp.maximum(qx, 0.0), jnp.maximum(qy, 0.0)
+    squared = outside_x * outside_x + outside_y * outside_y
     # sqrt with a gradient that stays finite where the point is inside (squared == 0).
     safe = jnp.where(squared > 0.0, squared, 1.0)
     outside_distance = jnp.where(squared > 0.0, jnp.sqrt(safe), 0.0)
-    inside_distance = jnp.minimum(jnp.maximum(q[0], q[1]), 0.0)
+    inside_distance = jnp.minimum(jnp.maximum(qx, qy), 0.0)
     return outside_distance + inside_distance - rounding
 
 
@@ -88,15 +99,28 @@ def penalty_normal_force(
     return jnp.where(distance < 0.0, jnp.maximum(force, 0.0), 0.0)
 
 
+@overload
 def smoothed_coulomb(
-    slip: Float[ArrayLike, "*d"],
+    slip: tuple[Array, ...], limit: Float[ArrayLike, ""], slip_speed: float
+) -> tuple[Array, ...]: ...
+
+
+@overload
+def smoothed_coulomb(
+    slip: Float[ArrayLike, "*d"], limit: Float[ArrayLike, ""], slip_speed: float
+) -> Float[Array, "*d"]: ...
+
+
+def smoothed_coulomb(
+    slip: Float[ArrayLike, "*d"] | tuple[Array, ...],
     limit: Float[ArrayLike, ""],
     slip_speed: float,
-) -> Float[Array, "*d"]:
+) -> Float[Array, "*d"] | tuple[Array, ...]:
     """Friction opposing a slip velocity (scalar or vector): -limit · ψ / max(|ψ|, ψ_s).
 
     Args:
-        slip: the slip velocity ψ of the surface the force acts on, a scalar or a vector.
+        slip: the slip velocity ψ of the surface the force acts on, a scalar, a vector or a
+            tuple of a vector's entries.
         limit: the largest friction force (μ N).
         slip_speed: ψ_s > 0, the speed above which the contact slides at full friction.
 
@@ -108,11 +132,18 @@ def smoothed_coulomb(
     """
     if isinstance(slip_speed, int | float) and not slip_speed > 0:
         raise ValueError(f"slip_speed must be positive, got {slip_speed!r}")
-    slip = jnp.asarray(slip)
     limit = jnp.asarray(limit)
+    if _entries.is_entries(slip):
+        components = _entries.vector(slip, len(slip), "the slip")
+        squared = _entries.dot(components, components)
+    else:
+        slip = jnp.asarray(slip)
+        components = [slip]
+        squared = jnp.sum(slip * slip)
     # max(|ψ|, ψ_s) as sqrt(max(|ψ|², ψ_s²)): differentiable at ψ = 0.
-    scale = jnp.sqrt(jnp.maximum(jnp.sum(slip * slip), slip_speed**2))
-    return -limit * slip / scale
+    scale = jnp.sqrt(jnp.maximum(squared, slip_speed**2))
+    forces = [-limit * c / scale for c in components]
+    return tuple(forces) if _entries.is_entries(slip) else forces[0]
 
 
 def ground_friction(
@@ -122,7 +153,7 @@ def ground_friction(
     slip_speed: float,
     rotational_arm: float = 0.1,
     rotational_slip: float | None = None,
-) -> tuple[Float[Array, "2"], Float[Array, ""]]:
+) -> tuple[Vector, Float[Array, ""]]:
     """Ground friction on a body sliding on the floor: a force and a torque.
 
     The force is `smoothed_coulomb(v, μ N, ψ_s)`; the torque opposes spinning with limit
@@ -135,11 +166,12 @@ def ground_friction(
         >>> force.round(3), torque.round(3)
         (Array([-4.905, -0.   ], dtype=float64), Array(-0.491, dtype=float64))
     """
+    vx, vy, spin = _entries.vector(body.velocity, 3, "the velocity")
     limit = jnp.asarray(mu) * normal_force
-    force = smoothed_coulomb(body.velocity[:2], limit, slip_speed)
+    force = smoothed_coulomb((vx, vy), limit, slip_speed)
     spin_slip = slip_speed if rotational_slip is None else rotational_slip
-    torque = smoothed_coulomb(body.velocity[2], rotational_arm * limit, spin_slip)
-    return force, torque
+    torque = smoothed_coulomb(spin, rotational_arm * limit, spin_slip)
+    return _entries.pack(body.velocity, force), torque
 
 
 def disc_box_contact(
@@ -152,7 +184,7 @@ def disc_box_contact(
     damping: Float[ArrayLike, ""],
     mu: Float[ArrayLike, ""],
     slip_speed: float,
-) -> tuple[Float[Array, "3"], Float[Array, "3"]]:
+) -> tuple[Vector, Vector]:
     """Penalty contact with friction between a disc and a box.
 
     The normal n is the gradient of the box's signed distance at the disc centre c; the contact
@@ -161,8 +193,9 @@ def disc_box_contact(
     tangential force `smoothed_coulomb` of the tangential slip with limit μ λ.
 
     Returns:
-        ([Fx, Fy, τ] on the disc, [Fx, Fy, τ] on the box), in the world frame; the forces are
-        equal and opposite, and both are zero when the bodies are apart.
+        ([Fx, Fy, τ] on the disc, [Fx, Fy, τ] on the box), in the world frame and in the form
+        of the disc's pose; the forces are equal and opposite, and both are zero when the bodies
+        are apart.
 
     Example:
         >>> disc = RigidBody(jnp.array([0.59, 0.0, 0.0]), jnp.zeros(3))
@@ -171,17 +204,28 @@ def disc_box_contact(
         >>> on_disc.round(6) + 0.0
         Array([3., 0., 0.], dtype=float64)
     """
-    centre = disc.pose[:2]
-    box_distance, normal = jax.value_and_grad(box_signed_distance)(
-        centre, box.pose, half_extent, rounding
+    cx, cy, _ = _entries.vector(disc.pose, 3, "the disc pose")
+    bx, by, _ = _entries.vector(box.pose, 3, "the box pose")
+    box_distance, (nx, ny) = jax.value_and_grad(box_signed_distance)(
+        (cx, cy), box.pose, half_extent, rounding
     )
+    # Computed once: XLA:CPU would otherwise repeat the distance in every kernel that reads it.
+    box_distance, nx, ny = compute_once((box_distance, nx, ny))
     distance = box_distance - radius
-    point = centre - radius * normal
-    relative = point_velocity(disc, point) - point_velocity(box, point)
-    normal_force = penalty_normal_force(distance, normal @ relative, stiffness, damping)
-    tangent = perp(normal)
-    tangential = smoothed_coulomb(tangent @ relative, mu * normal_force, slip_speed)
-    force = normal_force * normal + tangential * tangent
-    on_disc = jnp.concatenate([force, cross2(point - centre, force)[None]])
-    on_box = jnp.concatenate([-force, cross2(point - box.pose[:2], -force)[None]])
-    return on_disc, on_box
+    point = (cx - radius * nx, cy - radius * ny)
+    disc_x, disc_y = point_velocity(disc, point)
+    box_x, box_y = point_velocity(box, point)
+    relative = (disc_x - box_x, disc_y - box_y)
+    normal_force = penalty_normal_force(
+        distance, _entries.dot((nx, ny), relative), stiffness, damping
+    )
+    tangent = (-ny, nx)
+    tangential = smoothed_coulomb(_entries.dot(tangent, relative), mu * normal_force, slip_speed)
+    fx = normal_force * nx + tangential * tangent[0]
+    fy = normal_force * ny + tangential * tangent[1]
+    fx, fy = compute_once((fx, fy))
+    arm = (point[0] - cx, point[1] - cy)
+    box_arm = (point[0] - bx, point[1] - by)
+    on_disc = [fx, fy, cross2(arm, (fx, fy))]
+    on_box = [-fx, -fy, cross2(box_arm, (-fx, -fy))]
+    return _entries.pack(disc.pose, on_disc), _entries.pack(disc.pose, on_box)

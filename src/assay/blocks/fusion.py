@@ -4,11 +4,14 @@ XLA:CPU fuses a chain of cheap elementwise operations (additions, multiplication
 every kernel that consumes its result, so a value used by several kernels is computed again in
 each. A floating-point division is an expensive operation that XLA does not duplicate: a kernel
 ends with it and the others read its result. `compute_once` divides by a one that XLA cannot fold
-(1 + 0·x, since x·0 is not simplified for floats), which ends the chain in one kernel.
+(1 + 0·x, since x·0 is not simplified for floats), which ends the chain in one kernel. Its
+derivative is the identity, and the tangent is divided by the same one, so that the reverse
+pass of a scan keeps the boundaries of the forward one.
 
 In the AGV simulation the heading's sine and cosine were evaluated in 16 kernels per step and
 the nearest-obstacle search in 4; with both computed once, a step had 1,251 instead of 2,826
-operations and a run took less time (docs/performance.md has the figures).
+operations and a run took less time; in the box-pushing case, the identity derivative made value
+and gradient faster than differentiating the division (docs/performance.md has the figures).
 """
 
 from __future__ import annotations
@@ -24,6 +27,20 @@ __all__ = ["compute_once"]
 T = TypeVar("T")
 
 
+@jax.custom_jvp
+def _boundary(value: Array) -> Array:
+    return value / (1.0 + 0.0 * value)
+
+
+@_boundary.defjvp
+def _boundary_jvp(primals: tuple[Array], tangents: tuple[Array]) -> tuple[Array, Array]:
+    # The derivative is the identity, with the tangent divided by the same one: the reverse
+    # pass keeps the boundary too, without the 0·x terms that differentiating the division
+    # would add to every kernel of it.
+    (value,), (tangent,) = primals, tangents
+    return _boundary(value), tangent / (1.0 + 0.0 * value)
+
+
 def _divide_by_one(value: Array) -> Array:
     value = jnp.asarray(value)
     if not jnp.issubdtype(value.dtype, jnp.floating):
@@ -31,7 +48,7 @@ def _divide_by_one(value: Array) -> Array:
             f"compute_once takes floating-point values, got dtype {value.dtype}; convert "
             "integers (indices, counts) to a float type that holds them exactly first"
         )
-    return value / (1.0 + 0.0 * value)
+    return _boundary(value)
 
 
 def compute_once(values: T) -> T:

@@ -2,6 +2,8 @@
 
 The simulator is `simulate`: settle, re-reference to the settled box, plan with the network and
 push, by explicit Euler steps (`step`) of the box and both robots from `initial_state`. The
+scans carry every scalar of the state as its own array (`assay.blocks.entries`), which XLA:CPU
+fuses into elementwise loops over the batch (docs/performance.md has the figures). The
 design's initial value is `initial_design`. What a push is scored by is in
 `assay.cases.manipulation.metrics`; the package `assay.cases.manipulation` makes the problem.
 
@@ -23,6 +25,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from assay._types import Design, Exogenous
 from assay.blocks import contact, networks, paths, rigid
+from assay.blocks import entries as _entries
 
 DT = 0.01
 """Time step (s)."""
@@ -146,10 +149,18 @@ class PushTrace(eqx.Module):
 
 
 class State(eqx.Module):
-    """The box and the two robots (one `RigidBody` with a leading axis of 2)."""
+    """The box and the two robots, each a `RigidBody` (as arrays or as tuples of entries)."""
 
     box: rigid.RigidBody
-    robots: rigid.RigidBody
+    robots: tuple[rigid.RigidBody, rigid.RigidBody]
+
+    def as_entries(self) -> State:
+        """Every body's pose and velocity as tuples of scalars (what the scans carry)."""
+        return State(rigid.as_entries(self.box), _pair(rigid.as_entries, self.robots))
+
+
+def _pair(function: Any, pair: Any) -> tuple[Any, Any]:
+    return function(pair[0]), function(pair[1])
 
 
 class Physics(eqx.Module):
@@ -183,24 +194,30 @@ def initial_design(network_key: int = NETWORK_KEY) -> dict[str, Any]:
     }
 
 
-def step(state: State, commands: Float[Array, "2 2"], physics: Physics) -> State:
+def step(state: State, commands: Any, physics: Physics) -> State:
     """One explicit Euler step of the box and both robots under the given commands.
 
     Args:
-        state: the box and the two robots (a batch of two `RigidBody`s).
-        commands: each robot's desired [forward speed, turn rate].
+        state: the box and the two robots.
+        commands: each robot's desired [forward speed, turn rate]: an array of shape (2, 2) or
+            a pair of commands.
         physics: friction coefficients and box mass.
 
     Example:
         >>> physics = Physics(*(jnp.asarray(x) for x in (0.7, 0.5, 0.2, 1.0)))
         >>> state = initial_state(jnp.zeros((2, 3)))
-        >>> step(state, jnp.zeros((2, 2)), physics).robots.pose.shape
-        (2, 3)
+        >>> step(state, jnp.zeros((2, 2)), physics).robots[1].pose.shape
+        (3,)
     """
-    box, robots = state.box, state.robots
+    box = state.box
     damping = contact.critical_damping(physics.box_mass, STIFFNESS)
-
-    def robot_forces(robot: rigid.RigidBody, command: Array) -> tuple[Array, Array]:
+    robot_inertia = rigid.disc_inertia(ROBOT_MASS, ROBOT_RADIUS)
+    box_force, box_torque = contact.ground_friction(
+        box, physics.box_mass * GRAVITY, physics.mu_box_ground, SLIP_SPEED, ROTATIONAL_ARM
+    )
+    box_wrench = [*_entries.vector(box_force, 2, "the ground force"), box_torque]
+    robots = []
+    for robot, command in zip(state.robots, _commands(commands), strict=True):
         drive = paths.velocity_tracking(
             robot, command, ROBOT_MASS, ROBOT_RADIUS, physics.mu_robot_ground, SLIP_SPEED, GRAVITY
         )
@@ -215,35 +232,50 @@ def step(state: State, commands: Float[Array, "2 2"], physics: Physics) -> State
             physics.mu_box_robot,
             SLIP_SPEED,
         )
-        return drive + on_robot, on_box
-
-    robot_wrench, box_wrenches = jax.vmap(robot_forces)(robots, commands)
-    ground_force, ground_torque = contact.ground_friction(
-        box, physics.box_mass * GRAVITY, physics.mu_box_ground, SLIP_SPEED, ROTATIONAL_ARM
-    )
-    box_wrench = jnp.sum(box_wrenches, axis=0) + jnp.concatenate(
-        [ground_force, ground_torque[None]]
-    )
+        wrench = [
+            a + b
+            for a, b in zip(
+                _entries.vector(drive, 3, "the drive"),
+                _entries.vector(on_robot, 3, "the contact"),
+                strict=True,
+            )
+        ]
+        box_wrench = [
+            total + part
+            for total, part in zip(
+                box_wrench, _entries.vector(on_box, 3, "the contact"), strict=True
+            )
+        ]
+        force = _entries.pack(robot.pose, wrench[:2])
+        robots.append(rigid.euler_step(robot, force, wrench[2], ROBOT_MASS, robot_inertia, DT))
     new_box = rigid.euler_step(
         box,
-        box_wrench[:2],
+        _entries.pack(box.pose, box_wrench[:2]),
         box_wrench[2],
         physics.box_mass,
         rigid.box_inertia(physics.box_mass, BOX_SIDE),
         DT,
     )
-    robot_inertia = rigid.disc_inertia(ROBOT_MASS, ROBOT_RADIUS)
-    new_robots = jax.vmap(
-        lambda r, w: rigid.euler_step(r, w[:2], w[2], ROBOT_MASS, robot_inertia, DT)
-    )(robots, robot_wrench)
-    return State(new_box, new_robots)
+    return State(new_box, (robots[0], robots[1]))
+
+
+def _commands(commands: Any) -> tuple[Any, Any]:
+    """The two robots' commands from an array of shape (2, 2) or a pair."""
+    if _entries.is_entries(commands):
+        if len(commands) != 2:
+            raise ValueError(f"commands must be a pair of robot commands, got {len(commands)}")
+        return commands[0], commands[1]
+    commands = jnp.asarray(commands)
+    if commands.shape != (2, 2):
+        raise ValueError(f"commands must have shape (2, 2), got {commands.shape}")
+    return commands[0], commands[1]
 
 
 def initial_state(displacements: Float[Array, "2 3"]) -> State:
     """The box at rest at the origin and the robots at rest at `ROBOT_OFFSETS` + displacements.
 
     Example:
-        >>> initial_state(jnp.zeros((2, 3))).robots.pose[1]
+        >>> initial_state(jnp.zeros((2, 3))).robots[1].pose
         Array([ 0.        , -0.385     ,  1.57079633], dtype=float64)
     """
     displacements = jnp.asarray(displacements)
@@ -251,11 +283,10 @@ def initial_state(displacements: Float[Array, "2 3"]) -> State:
         raise ValueError(f"displacements must have shape (2, 3), got {displacements.shape}")
     dtype = displacements.dtype
     zeros = jnp.zeros(3, dtype)
+    poses = jnp.asarray(ROBOT_OFFSETS, dtype) + displacements
     return State(
         rigid.RigidBody(zeros, zeros),
-        rigid.RigidBody(
-            jnp.asarray(ROBOT_OFFSETS, dtype) + displacements, jnp.zeros((2, 3), dtype)
-        ),
+        (rigid.RigidBody(poses[0], zeros), rigid.RigidBody(poses[1], zeros)),
     )
 
 
@@ -307,30 +338,37 @@ def simulate(theta: Design, phi: Exogenous, variant: str | Variant = "corrected"
     physics, desired = _physics(phi, dtype)
     offsets = jnp.asarray(ROBOT_OFFSETS, dtype)
     displacements = jnp.stack([jnp.asarray(phi[f"robot{i}_displacement"], dtype) for i in (1, 2)])
-    state = initial_state(displacements)
+    state = initial_state(displacements).as_entries()
 
     # Settle: the robots command zero velocity while contacts resolve.
-    hold = jnp.zeros((2, 2), dtype)
+    zero = jnp.zeros((), dtype)
+    hold = ((zero, zero), (zero, zero))
     settle = jax.checkpoint(lambda s, _: (step(s, hold, physics), None))
     state, _ = jax.lax.scan(settle, state, None, length=SETTLE_STEPS)
 
     # Re-reference everything to the settled box pose.
-    settled = state.box.pose
+    settled = _entries.as_array(state.box.pose)
 
     def rebase(body: rigid.RigidBody) -> rigid.RigidBody:
         return rigid.RigidBody(
             rigid.to_frame(settled, body.pose), rigid.velocity_to_frame(settled, body.velocity)
         )
 
-    state = State(rebase(state.box), jax.vmap(rebase)(state.robots))
-    target = rigid.to_frame(settled, desired)
+    state = State(rebase(state.box), _pair(rebase, state.robots))
+    target = _entries.as_array(rigid.to_frame(settled, desired))
 
     # Plan: one control-point offset per robot, paths to the pushing poses at the target.
     mlp = networks.mlp_from_parameters(planner)
-    features = jnp.concatenate([state.robots.pose.reshape(-1), target])
+    start = jnp.stack([_entries.as_array(robot.pose) for robot in state.robots])
+    features = jnp.concatenate([start.reshape(-1), target])
     control_offsets = networks.mlp_apply(mlp, features, flags.bias_after_activation).reshape(2, 2)
     ends = jax.vmap(lambda offset: rigid.from_frame(target, offset)[:2])(offsets)
-    planned = jax.vmap(paths.quadratic_path)(state.robots.pose[:, :2], ends, control_offsets)
+    planned = _entries.as_array(jax.vmap(paths.quadratic_path)(start[:, :2], ends, control_offsets))
+    # The control points' entries, taken out once before the scan.
+    points = [
+        tuple(tuple(row) for row in _entries.matrix(planned[i], 3, 2, "the planned path"))
+        for i in range(2)
+    ]
 
     k_v, k_w = gains[0], gains[1]
 
@@ -338,20 +376,21 @@ def simulate(theta: Design, phi: Exogenous, variant: str | Variant = "corrected"
         progress = jnp.clip(t / PLAN_DURATION, 0.0, 1.0)
         rate = jnp.where(t < PLAN_DURATION, 1.0 / PLAN_DURATION, 0.0)
 
-        def command(robot: rigid.RigidBody, points: Array) -> Array:
-            reference = paths.bezier(points, progress)
-            velocity = rate * paths.bezier_velocity(points, progress)
+        def command(robot: rigid.RigidBody, path: tuple[tuple[Array, ...], ...]) -> Any:
+            reference = paths.bezier(path, progress)
+            velocity = tuple(rate * v for v in paths.bezier_velocity(path, progress))
             return paths.tracking_command(robot.pose, reference, velocity, k_v, k_w)
 
-        new = step(s, jax.vmap(command)(s.robots, planned), physics)
-        return new, (new.box.pose, new.robots.pose)
+        new = step(s, tuple(map(command, s.robots, points)), physics)
+        poses = jnp.stack([_entries.as_array(robot.pose) for robot in new.robots])
+        return new, (_entries.as_array(new.box.pose), poses)
 
     steps = PUSH_STEPS - 1 if flags.drop_final_step else PUSH_STEPS
     times = DT * jnp.arange(steps, dtype=dtype)
     _, (boxes, robots) = jax.lax.scan(jax.checkpoint(push), state, times)
     return PushTrace(
-        box=jnp.concatenate([state.box.pose[None], boxes]),
-        robots=jnp.concatenate([state.robots.pose[None], robots]),
+        box=jnp.concatenate([_entries.as_array(state.box.pose)[None], boxes]),
+        robots=jnp.concatenate([start[None], robots]),
         target=target,
         paths=planned,
         settled=settled,
