@@ -558,13 +558,19 @@ def _wall_time(out: Path) -> str:
 
 
 def _sensitivity(path: Path) -> str:
-    """A sensitivity certificate's stated bound, and its fitted end point when ξ < 0 credibly."""
+    """A sensitivity certificate's stated bound, and its fitted end point when ξ < 0 credibly,
+    with the pair that refuted it where the run's challenge found one."""
     certificate = _read(path)
     text = digits(_get(certificate, path, "bound"))
     credible = _get(certificate, path, "prob_bounded") >= _get(certificate, path, "confidence")
     endpoint = certificate.get("endpoint_bound")
     if credible and endpoint is not None:
-        text += f" (ξ < 0 credibly; fitted end point {digits(endpoint)}, a model extrapolation)"
+        challenge = certificate.get("challenge") or {}
+        if challenge.get("refuted"):
+            outcome = f"refuted by a pair at {digits(challenge['worst'])}"
+        else:
+            outcome = "a model extrapolation"
+        text += f" (ξ < 0 credibly; fitted end point {digits(endpoint)}, {outcome})"
     return text
 
 

@@ -293,7 +293,7 @@ def _summary(out: Path, mean, bound, timings=(1.0, 20.0, 100.0), status="converg
     )
 
 
-def _sensitivity(out: Path, bound, prob_bounded, endpoint):
+def _sensitivity(out: Path, bound, prob_bounded, endpoint, challenge=None):
     atomic_write_json(
         out / "certificate-sensitivity.json",
         {
@@ -301,6 +301,7 @@ def _sensitivity(out: Path, bound, prob_bounded, endpoint):
             "prob_bounded": prob_bounded,
             "confidence": 0.97,
             "endpoint_bound": endpoint,
+            "challenge": challenge,
         },
     )
 
@@ -330,6 +331,12 @@ def test_the_case_2_table_states_a_credible_end_point_and_the_whole_run_time(tmp
     )
     assert lines[7].endswith("| 20.0 s (converged, 7 iterations) |")
     assert lines[8].endswith("| | 3 min 58 s | 3 min 59 s | 4 min 0 s |")
+    # A challenge that found a pair above the end point says so in place of "extrapolation".
+    _sensitivity(runs["corrected"], 0.0089, 1.0, 0.00952, {"refuted": True, "worst": 0.009838})
+    refuted = results.render_manipulation(runs).splitlines()[5]
+    assert refuted.endswith("fitted end point 0.00952, refuted by a pair at 0.00984) |")
+    _sensitivity(runs["corrected"], 0.0089, 1.0, 0.00952, {"refuted": False, "worst": None})
+    assert results.render_manipulation(runs).splitlines()[5] == lines[5]
 
 
 def test_the_case_1_table_keeps_its_rows_and_the_papers_column(tmp_path):
