@@ -123,7 +123,9 @@ def run_figure(problem: DesignProblem, design: Design, exogenous: Exogenous) -> 
 
     draws = {name: jnp.asarray(value) for name, value in exogenous.items()}
     with jax.numpy_rank_promotion("allow"):
-        trace = problem.simulate(design, draws)
+        # Compiled: op by op, each push compiled its scans again (about 1.3 s a figure). JAX
+        # caches the compilation on the function, so a run's figures of one problem share it.
+        trace = jax.jit(problem.simulate)(design, draws)
     figure = Figure(figsize=(4.5, 4.5))
     plot_push(figure.add_subplot(), trace, f"one push: cost {float(cost(trace)):.3g}")
     return figure
