@@ -232,20 +232,8 @@ def step(state: State, commands: Any, physics: Physics) -> State:
             physics.mu_box_robot,
             SLIP_SPEED,
         )
-        wrench = [
-            a + b
-            for a, b in zip(
-                _entries.vector(drive, 3, "the drive"),
-                _entries.vector(on_robot, 3, "the contact"),
-                strict=True,
-            )
-        ]
-        box_wrench = [
-            total + part
-            for total, part in zip(
-                box_wrench, _entries.vector(on_box, 3, "the contact"), strict=True
-            )
-        ]
+        wrench = _plus(drive, on_robot)
+        box_wrench = _plus(box_wrench, on_box)
         force = _entries.pack(robot.pose, wrench[:2])
         robots.append(rigid.euler_step(robot, force, wrench[2], ROBOT_MASS, robot_inertia, DT))
     new_box = rigid.euler_step(
@@ -257,6 +245,16 @@ def step(state: State, commands: Any, physics: Physics) -> State:
         DT,
     )
     return State(new_box, (robots[0], robots[1]))
+
+
+def _plus(a: Any, b: Any) -> list[Array]:
+    """The entrywise sum of two wrenches [Fx, Fy, τ], as entries."""
+    return [
+        x + y
+        for x, y in zip(
+            _entries.vector(a, 3, "a wrench"), _entries.vector(b, 3, "a wrench"), strict=True
+        )
+    ]
 
 
 def _commands(commands: Any) -> tuple[Any, Any]:
